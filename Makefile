@@ -1,0 +1,32 @@
+# `make demo` and `make test` work on a fresh clone: both create .venv when it is missing and install into it.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
+
+.PHONY: demo test install clean bench
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	# torch is pinned to the CPU build on disk; installing it first keeps any later resolver from pulling CUDA.
+	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet -e '.[torch,jax,rl,bench,dev]'
+	rm -f $(VENV)/.installed-*
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/fplc check specs/pendulum.fpl
+	$(BIN)/fplc bound specs/pendulum.fpl --y 0.9
+	$(BIN)/fplc train specs/pendulum.fpl --env Pendulum-v1 --steps 10000 --seed 0
+
+test: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/compile_speed.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,564 @@
+"""The checker: `ast.Module` -> `Spec`, reporting every rule the language imposes.
+
+One pass over the statements in source order (a name must be defined before it is used):
+
+* declarations: no duplicates, no reserved names, vector sizes ≥ 1, signal ranges constant with lo < hi;
+* real expressions (fulfillment definitions) are lowered to `ir` with their vector size, and their interval is
+  computed over the signal ranges (`fplc.ranges`): a definition must provably lie in [0, 1];
+* formulas (lets, the utility) are lowered to `ir`: names resolved to leaves and lets, vector fulfillments
+  flattened into n-ary calls, p ≤ 0, −1 < δ ≤ 1, k > 0, constants in [0, 1];
+* exactly one utility; warnings for what nothing uses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from . import ast, ir, ranges
+from .ast import Span
+from .diagnostics import Diagnostics
+from .ranges import DomainIssue, Interval
+from .spec import FulfillmentInfo, SignalInfo, Spec
+
+CONSTANTS = {"pi": math.pi, "e": math.e}
+
+# name -> (fewest arguments, most arguments or None, what the arguments are for a message)
+FUNCTIONS: dict[str, tuple[int, int | None, str]] = {
+    "abs": (1, 1, "abs(x)"),
+    "exp": (1, 1, "exp(x)"),
+    "log": (1, 1, "log(x)"),
+    "sqrt": (1, 1, "sqrt(x)"),
+    "tanh": (1, 1, "tanh(x)"),
+    "sin": (1, 1, "sin(x)"),
+    "cos": (1, 1, "cos(x)"),
+    "atan2": (2, 2, "atan2(y, x)"),
+    "min": (1, None, "min(x, y, …) or min(v)"),
+    "max": (1, None, "max(x, y, …) or max(v)"),
+    "clip": (3, 3, "clip(x, lo, hi)"),
+    "ramp": (3, 3, "ramp(x, lo, hi)"),
+    "bump": (3, 3, "bump(x, center, width)"),
+    "norm": (1, 1, "norm(v)"),
+    "sum": (1, 1, "sum(v)"),
+    "mean": (1, 1, "mean(v)"),
+}
+REDUCTIONS = {"norm", "sum", "mean"}
+
+_INTERVAL_FUNCTIONS = {
+    "abs": ranges.absolute,
+    "exp": ranges.exp,
+    "log": ranges.log,
+    "sqrt": ranges.sqrt,
+    "tanh": ranges.tanh,
+    "sin": ranges.sin,
+    "cos": ranges.cos,
+    "atan2": ranges.atan2,
+    "clip": ranges.clip,
+    "ramp": ranges.ramp,
+    "bump": ranges.bump,
+}
+
+_SYMBOL = {"and": "∧", "or": "∨"}
+
+
+@dataclass(frozen=True, slots=True)
+class _Typed:
+    """A lowered real expression with its size and interval."""
+
+    node: ir.RealIR
+    size: int | None
+    interval: Interval
+
+
+@dataclass
+class _Declared:
+    kind: str  # "signal" | "fulfillment" | "let"
+    span: Span
+    used: bool = False
+
+
+def check(module: ast.Module, source: str, filename: str, diagnostics: Diagnostics) -> Spec | None:
+    """Check a parsed module. Returns the Spec if no errors were reported (warnings allowed), else None."""
+    return _Checker(diagnostics, source).run(module, filename)
+
+
+class _Checker:
+    def __init__(self, diagnostics: Diagnostics, source: str):
+        self.d = diagnostics
+        self.source = source
+        self.declared: dict[str, _Declared] = {}
+        self.signals: dict[str, SignalInfo] = {}
+        self.fulfillments: dict[str, FulfillmentInfo] = {}
+        self.lets: dict[str, ir.Let] = {}
+        self.leaves: list[str] = []
+        self.later: dict[str, tuple[str, Span]] = {}  # every name declared anywhere, for "used before" messages
+
+    # ------------------------------------------------------------------ statements
+    def run(self, module: ast.Module, filename: str) -> Spec | None:
+        for statement in module.statements:
+            name = getattr(statement, "name", None)
+            if name is not None and name not in self.later:
+                self.later[name] = (type(statement).__name__, statement.name_span)
+        utility: ir.FormulaIR | None = None
+        utility_seen: ast.UtilityDecl | None = None
+        for statement in module.statements:
+            if isinstance(statement, ast.SignalDecl):
+                self.signal(statement)
+            elif isinstance(statement, ast.FulfillmentDecl):
+                self.fulfillment(statement)
+            elif isinstance(statement, ast.LetDecl):
+                self.let(statement)
+            elif isinstance(statement, ast.UtilityDecl):
+                if utility_seen is not None:
+                    self.d.error(
+                        "FPL014",
+                        statement.span,
+                        "a spec has exactly one utility; this is a second one",
+                        label="second utility",
+                        hint=f"the first is on line {utility_seen.span.line}; name alternatives with `let` and "
+                        "choose one for the utility",
+                    )
+                    continue
+                utility_seen = statement
+                utility = self.formula(statement.formula)
+        if utility_seen is None:
+            last_line = max(1, len(self.source.rstrip("\n").split("\n")))
+            self.d.error(
+                "FPL013",
+                Span(last_line, 1, last_line, 1),
+                "this spec has no utility",
+                hint="add a line `utility = …` composing the fulfillments, e.g. `utility = a ∧^-1 b`",
+            )
+        self.unused()
+        if self.d.errors or utility is None:
+            return None
+        return Spec(
+            name=_stem(filename),
+            source=self.source,
+            filename=filename,
+            module=module,
+            signals=dict(self.signals),
+            fulfillments=dict(self.fulfillments),
+            leaves=tuple(self.leaves),
+            lets=dict(self.lets),
+            utility=utility,
+            warnings=tuple(self.d.warnings),
+        )
+
+    def declare(self, name: str, kind: str, span: Span) -> bool:
+        if name in CONSTANTS:
+            self.d.error(
+                "FPL015",
+                span,
+                f"`{name}` is a built-in constant and cannot be redefined",
+                hint="choose another name",
+            )
+            return False
+        if name in self.declared:
+            first = self.declared[name]
+            self.d.error(
+                "FPL010",
+                span,
+                f"`{name}` is already defined",
+                label=f"second definition of `{name}`",
+                hint="rename one of them",
+                notes=(f"`{name}` was first defined as a {first.kind} on line {first.span.line}",),
+            )
+            return False
+        self.declared[name] = _Declared(kind, span)
+        return True
+
+    def size_ok(self, size: int | None, span: Span) -> bool:
+        if size is not None and size < 1:
+            self.d.error("FPL028", span, f"a vector needs at least one element, found size {size}",
+                         hint="write `name[n]` with n ≥ 1, or drop `[…]` for a scalar")
+            return False
+        return True
+
+    def signal(self, decl: ast.SignalDecl) -> None:
+        fresh = self.declare(decl.name, "signal", decl.name_span)
+        sized = self.size_ok(decl.size, decl.name_span)
+        lo, hi = self.constant(decl.lo), self.constant(decl.hi)
+        if lo is None or hi is None:
+            return
+        if not lo < hi:
+            self.d.error(
+                "FPL030",
+                Span.merge(_span(decl.lo), _span(decl.hi)),
+                f"a signal range needs lo < hi, found [{lo:g}, {hi:g}]",
+                hint="write the smaller bound first, e.g. `in [-2, 2]`",
+            )
+            return
+        if fresh and sized:
+            self.signals[decl.name] = SignalInfo(decl.name, decl.size, lo, hi)
+
+    def constant(self, expr: ast.RealExpr) -> float | None:
+        typed = self.real(expr, constant_only=True)
+        if typed is None:
+            return None
+        if typed.size is not None or typed.interval.constant is None:
+            self.d.error("FPL031", _span(expr), "a signal range bound must be a constant number",
+                         hint="use numbers, `pi`, `e` and arithmetic, e.g. `[-2*pi, 2*pi]`")
+            return None
+        value = typed.interval.constant
+        if math.isnan(value) or math.isinf(value):
+            self.d.error("FPL031", _span(expr), "a signal range bound must be finite")
+            return None
+        return value
+
+    def fulfillment(self, decl: ast.FulfillmentDecl) -> None:
+        fresh = self.declare(decl.name, "fulfillment", decl.name_span)
+        sized = self.size_ok(decl.size, decl.name_span)
+        definition = None
+        interval = Interval(0.0, 1.0)
+        if decl.definition is not None:
+            typed = self.real(decl.definition)
+            if typed is None:
+                return
+            if typed.size is not None and typed.size != decl.size:
+                where = f"`{decl.name}[{typed.size}]`"
+                self.d.error(
+                    "FPL029",
+                    _span(decl.definition),
+                    f"this definition computes {typed.size} values, but `{decl.name}` is declared "
+                    + ("as a scalar" if decl.size is None else f"with {decl.size}"),
+                    label=f"a vector of {typed.size}",
+                    hint=f"declare it as {where}, or reduce the vector (e.g. `mean(…)`, `min(…)`)",
+                )
+                return
+            if not typed.interval.within(0.0, 1.0):
+                self.d.error(
+                    "FPL040",
+                    _span(decl.definition),
+                    f"cannot prove `{decl.name}` lies in [0, 1]: interval arithmetic over the signal ranges "
+                    f"gives {typed.interval}",
+                    label=f"may be {typed.interval}",
+                    hint="wrap it in `clip(…, 0, 1)`, normalise it with `ramp(x, lo, hi)`, or declare tighter signal "
+                    "ranges",
+                    notes=("interval arithmetic treats each occurrence of a signal independently, so it can be "
+                           "pessimistic (x - x is not proved to be 0)",),
+                )
+                return
+            definition = typed.node
+            interval = Interval(max(0.0, typed.interval.lo), min(1.0, typed.interval.hi))
+        if not (fresh and sized):
+            return
+        info = FulfillmentInfo(decl.name, decl.size, definition, len(self.leaves), (interval.lo, interval.hi))
+        self.fulfillments[decl.name] = info
+        self.leaves.extend(info.leaf_names)
+
+    def let(self, decl: ast.LetDecl) -> None:
+        body = self.formula(decl.formula)
+        if self.declare(decl.name, "let", decl.name_span) and body is not None:
+            self.lets[decl.name] = ir.Let(decl.name, body)
+
+    def unused(self) -> None:
+        kinds = {"signal": ("FPL200", "no fulfillment is computed from it"),
+                 "fulfillment": ("FPL201", "the utility does not depend on it"),
+                 "let": ("FPL202", "the utility does not depend on it")}
+        for name, declared in self.declared.items():
+            if declared.used:
+                continue
+            code, why = kinds[declared.kind]
+            self.d.warning(code, declared.span, f"{declared.kind} `{name}` is never used", label=why)
+
+    # ------------------------------------------------------------------ names
+    def lookup(self, name: str, span: Span) -> _Declared | None:
+        declared = self.declared.get(name)
+        if declared is not None:
+            return declared
+        if name in self.later:
+            kind, where = self.later[name]
+            self.d.error("FPL012", span, f"`{name}` is used before its definition on line {where.line}",
+                         hint="move the definition above this line")
+        else:
+            close = _closest(name, list(self.declared) + list(CONSTANTS))
+            self.d.error("FPL011", span, f"unknown name `{name}`",
+                         hint=f"did you mean `{close}`?" if close else "declare it first with `signal`, "
+                         "`fulfillment` or `let`")
+        return None
+
+    # ------------------------------------------------------------------ real expressions
+    def real(self, expr: ast.RealExpr, constant_only: bool = False) -> _Typed | None:
+        if isinstance(expr, ast.Number):
+            return _Typed(ir.Num(expr.value), None, ranges.point(expr.value))
+        if isinstance(expr, ast.Name):
+            if expr.id in CONSTANTS and expr.id not in self.declared:
+                value = CONSTANTS[expr.id]
+                return _Typed(ir.Num(value), None, ranges.point(value))
+            if constant_only:
+                self.d.error("FPL031", expr.span, f"`{expr.id}` is not a constant; a signal range bound must be one",
+                             hint="use numbers, `pi`, `e` and arithmetic")
+                return None
+            declared = self.lookup(expr.id, expr.span)
+            if declared is None or not self.is_signal(expr.id, declared, expr.span):
+                return None
+            info = self.signals.get(expr.id)
+            if info is None:
+                return None
+            return _Typed(ir.Signal(info.name, info.size), info.size, Interval(info.lo, info.hi))
+        if isinstance(expr, ast.Index):
+            if constant_only:
+                self.d.error("FPL031", expr.span, "a signal range bound must be a constant number")
+                return None
+            declared = self.lookup(expr.id, expr.span)
+            if declared is None or not self.is_signal(expr.id, declared, expr.span):
+                return None
+            info = self.signals.get(expr.id)
+            if info is None:
+                return None
+            if not self.index_ok(expr.id, info.size, expr.index, expr.index_span, expr.span):
+                return None
+            return _Typed(ir.SignalElement(info.name, expr.index), None, Interval(info.lo, info.hi))
+        if isinstance(expr, ast.Unary):
+            operand = self.real(expr.operand, constant_only)
+            if operand is None:
+                return None
+            return _Typed(ir.Unary("neg", operand.node, operand.size), operand.size, ranges.neg(operand.interval))
+        if isinstance(expr, ast.Binary):
+            left, right = self.real(expr.left, constant_only), self.real(expr.right, constant_only)
+            if left is None or right is None:
+                return None
+            size = self.broadcast([left, right], [expr.left, expr.right], expr.span)
+            if size is False:
+                return None
+            compute = {"+": ranges.add, "-": ranges.sub, "*": ranges.mul, "/": ranges.div, "^": ranges.power}
+            interval = self.domain(lambda: compute[expr.op](left.interval, right.interval), expr.span)
+            if interval is None:
+                return None
+            return _Typed(ir.Binary(expr.op, left.node, right.node, size), size, interval)
+        if isinstance(expr, ast.Call):
+            return self.call(expr, constant_only)
+        raise AssertionError(f"unhandled real expression {expr!r}")  # pragma: no cover
+
+    def is_signal(self, name: str, declared: _Declared, span: Span) -> bool:
+        declared.used = True
+        if declared.kind == "signal":
+            return True
+        self.d.error(
+            "FPL021",
+            span,
+            f"`{name}` is a {declared.kind}, but a fulfillment definition computes from signals",
+            label=f"a {declared.kind} (a formula value), not a real number",
+            hint=f"compose fulfillments in a formula instead, e.g. `let x = ¬{name}` or in the utility",
+        )
+        return False
+
+    def index_ok(self, name: str, size: int | None, index: int, index_span: Span, span: Span) -> bool:
+        if size is None:
+            self.d.error("FPL024", span, f"`{name}` is a scalar and cannot be indexed",
+                         hint=f"write `{name}`, or declare it as a vector `{name}[n]`")
+            return False
+        if not 0 <= index < size:
+            self.d.error("FPL023", index_span, f"index {index} is out of range for `{name}[{size}]`",
+                         label=f"valid indices are 0 to {size - 1}", hint="indices start at 0")
+            return False
+        return True
+
+    def broadcast(self, parts: list[_Typed], exprs: list, span: Span):
+        sizes = {p.size for p in parts if p.size is not None}
+        if len(sizes) > 1:
+            described = ", ".join(f"{p.size}" for p in parts if p.size is not None)
+            self.d.error("FPL025", span, f"vectors of different sizes ({described}) cannot be combined elementwise",
+                         hint="index the elements you mean, e.g. `v[0]`, or reduce with `sum`, `mean`, `norm`")
+            return False
+        return sizes.pop() if sizes else None
+
+    def domain(self, compute, span: Span, what: str = "") -> Interval | None:
+        try:
+            return compute()
+        except DomainIssue as issue:
+            self.d.error("FPL041", span, f"{what}{issue}" if what else str(issue).capitalize(),
+                         label="undefined for some signal values",
+                         hint="keep the argument inside the function's domain, e.g. with `clip(…)`, a tighter "
+                         "signal range, or a small offset")
+            return None
+        except (OverflowError, ValueError, ZeroDivisionError):
+            self.d.error("FPL041", span, "this expression overflows for some signal values",
+                         hint="rescale the expression or tighten the signal ranges")
+            return None
+
+    def call(self, expr: ast.Call, constant_only: bool) -> _Typed | None:
+        if expr.func not in FUNCTIONS:
+            close = _closest(expr.func, list(FUNCTIONS))
+            self.d.error("FPL027", expr.func_span, f"unknown function `{expr.func}`",
+                         hint=(f"did you mean `{close}`? " if close else "") + "functions: " + ", ".join(FUNCTIONS))
+            return None
+        fewest, most, usage = FUNCTIONS[expr.func]
+        count = len(expr.args)
+        if count < fewest or (most is not None and count > most):
+            self.d.error("FPL026", expr.span, f"`{expr.func}` takes {_count(fewest, most)}, found {count}",
+                         hint=f"write `{usage}`")
+            return None
+        args = [self.real(a, constant_only) for a in expr.args]
+        if any(a is None for a in args):
+            return None
+        func = expr.func
+        if func in REDUCTIONS or (func in ("min", "max") and count == 1):
+            (arg,) = args
+            if arg.size is None:
+                if func in ("min", "max"):
+                    self.d.error("FPL026", expr.span, f"`{func}` of one scalar is that scalar",
+                                 hint=f"write `{func}(x, y)` for two values, or `{func}(v)` for a vector v")
+                    return None
+                self.d.error("FPL022", expr.span, f"`{func}` reduces a vector, but its argument is a scalar",
+                             hint="drop the call, or pass a vector signal")
+                return None
+            if func == "norm":
+                interval = ranges.norm(arg.interval, arg.size)
+            elif func == "sum":
+                interval = ranges.total(arg.interval, arg.size)
+            else:
+                interval = arg.interval
+            # min/max with a single vector argument keep their name: one argument means "reduce".
+            return _Typed(ir.Call(func, (arg.node,), None), None, interval)
+        size = self.broadcast(args, list(expr.args), expr.span)
+        if size is False:
+            return None
+        if func == "min":
+            interval = ranges.minimum(*(a.interval for a in args))
+        elif func == "max":
+            interval = ranges.maximum(*(a.interval for a in args))
+        else:
+            interval = self.domain(lambda: _INTERVAL_FUNCTIONS[func](*(a.interval for a in args)), expr.span)
+            if interval is None:
+                return None
+        return _Typed(ir.Call(func, tuple(a.node for a in args), size), size, interval)
+
+    # ------------------------------------------------------------------ formulas
+    def formula(self, node: ast.Formula, operand_of_call: bool = False):
+        """Lower a formula. With `operand_of_call`, a vector fulfillment becomes a list of its leaves."""
+        if isinstance(node, ast.Constant):
+            if not 0.0 <= node.value <= 1.0:
+                self.d.error("FPL032", node.span, f"a constant fulfillment must lie in [0, 1], found {node.text}",
+                             hint="fulfillments are degrees in [0, 1]; scale the number into that range")
+                return None
+            return ir.Const(node.value)
+        if isinstance(node, ast.Ref):
+            declared = self.lookup(node.id, node.span)
+            if declared is None:
+                return None
+            declared.used = True
+            if declared.kind == "signal":
+                self.signal_in_formula(node.id, node.span)
+                return None
+            if declared.kind == "let":
+                return self.lets.get(node.id)
+            info = self.fulfillments.get(node.id)
+            if info is None:
+                return None
+            if info.size is None:
+                return ir.Leaf(info.leaf_start, node.id)
+            leaves = [ir.Leaf(info.leaf_start + i, name) for i, name in enumerate(info.leaf_names)]
+            if operand_of_call:
+                return leaves
+            self.d.error(
+                "FPL022",
+                node.span,
+                f"`{node.id}` is a vector of {info.size} fulfillments, but one fulfillment is needed here",
+                label=f"a vector of {info.size}",
+                hint=f"compose it with `∧^p({node.id})` (or `∨^p({node.id})`), or pick one element `{node.id}[i]`",
+            )
+            return None
+        if isinstance(node, ast.Element):
+            declared = self.lookup(node.id, node.span)
+            if declared is None:
+                return None
+            declared.used = True
+            if declared.kind == "signal":
+                self.signal_in_formula(f"{node.id}[{node.index}]", node.span)
+                return None
+            if declared.kind == "let":
+                self.d.error("FPL024", node.span, f"`{node.id}` is a let (one fulfillment) and cannot be indexed",
+                             hint=f"write `{node.id}`")
+                return None
+            info = self.fulfillments.get(node.id)
+            if info is None or not self.index_ok(node.id, info.size, node.index, node.index_span, node.span):
+                return None
+            return ir.Leaf(info.leaf_start + node.index, f"{node.id}[{node.index}]")
+        if isinstance(node, ast.Not):
+            operand = self.formula(node.operand)
+            return None if operand is None else ir.Not(operand)
+        if isinstance(node, ast.Emphasis):
+            operand = self.formula(node.operand)
+            if not node.k > 0 or math.isinf(node.k):
+                self.d.error("FPL103", node.k_span, f"emphasis needs a finite k > 0, found k = {node.k_text}",
+                             label="φ^k raises a fulfillment to the power k",
+                             hint="use k > 1 to emphasise, 0 < k < 1 to soften; for negation write `¬φ`")
+                return None
+            return None if operand is None else ir.Emphasis(operand, node.k)
+        if isinstance(node, ast.Offset):
+            operand = self.formula(node.operand)
+            if not -1.0 < node.delta <= 1.0:
+                reason = ("δ = -1 divides by zero (1 + δ = 0)" if node.delta == -1.0
+                          else "[φ]_δ = (u + max(δ,0)) / (1+δ) is defined for -1 < δ ≤ 1")
+                self.d.error("FPL102", node.delta_span, f"offset needs -1 < δ ≤ 1, found δ = {node.delta_text}",
+                             label=reason,
+                             hint="a positive δ lowers the priority of φ (it is fulfilled sooner); a negative δ "
+                             "raises it")
+                return None
+            return None if operand is None else ir.Offset(operand, node.delta)
+        if isinstance(node, ast.PowerMean):
+            return self.power_mean(node)
+        raise AssertionError(f"unhandled formula {node!r}")  # pragma: no cover
+
+    def signal_in_formula(self, name: str, span: Span) -> None:
+        self.d.error(
+            "FPL020",
+            span,
+            f"`{name}` is a signal (a real number), but formulas compose fulfillments",
+            label="a signal, not a fulfillment",
+            hint=f"define a fulfillment from it first, e.g. `fulfillment f = ramp({name}, lo, hi)`, and use `f`",
+        )
+
+    def power_mean(self, node: ast.PowerMean):
+        ok = True
+        if node.p > 0 or math.isnan(node.p):
+            ok = False
+            symbol = _SYMBOL[node.kind]
+            word = "conjunction" if node.kind == "and" else "disjunction"
+            if node.kind == "and":
+                label = "a positive p makes ∧ optimistic (an OR); use ∨, or p ≤ 0"
+            else:
+                label = "a positive p makes ∨ pessimistic (an AND); use ∧, or p ≤ 0"
+            for span in node.op_spans[:1]:
+                self.d.error("FPL100", span, f"{word} needs p ≤ 0, found p = {node.p_text}", label=label,
+                             hint=f"p = 0 is the geometric mean, p = -1 harmonic, `{symbol}^-inf` the "
+                             f"{'minimum' if node.kind == 'and' else 'maximum'}")
+        operands: list[ir.FormulaIR] = []
+        for operand in node.operands:
+            lowered = self.formula(operand, operand_of_call=node.form == "call")
+            if lowered is None:
+                ok = False
+            elif isinstance(lowered, list):
+                operands.extend(lowered)
+            else:
+                operands.append(lowered)
+        if not ok:
+            return None
+        return ir.Mean(node.kind, float(node.p), tuple(operands))
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _span(expr) -> Span:
+    return expr.span
+
+
+def _count(fewest: int, most: int | None) -> str:
+    if most == fewest:
+        return f"{fewest} argument{'s' if fewest != 1 else ''}"
+    if most is None:
+        return f"at least {fewest} argument{'s' if fewest != 1 else ''}"
+    return f"{fewest} to {most} arguments"
+
+
+def _stem(filename: str) -> str:
+    base = filename.replace("\\", "/").rsplit("/", 1)[-1]
+    return base[:-4] if base.endswith(".fpl") else base
+
+
+def _closest(name: str, candidates: list[str]) -> str | None:
+    import difflib
+
+    matches = difflib.get_close_matches(name, candidates, n=1, cutoff=0.6)
+    return matches[0] if matches else None

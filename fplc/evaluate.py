@@ -1,0 +1,169 @@
+"""The reference interpreter: evaluates a checked `Spec` by walking its IR with numpy.
+
+This is the semantics, written as plainly as possible (the compiled back ends are tested against it). It is
+slow by design: one numpy operation per node per call.
+
+Conventions that the compiled back ends share (see docs/language.md):
+* inputs are clamped into [0, 1] (critics overshoot; the formula is only defined on [0, 1]);
+* M_p with p ≤ 0 is exactly 0 when any operand is 0; M_0 is exp(mean(log x)); M_-inf is min;
+* for p < 0 the mean is computed as m · (mean((x/m)^p))^(1/p), m = min(x), so no power overflows;
+* [φ]_δ = min(1, (u + max(δ, 0)) / (1 + δ)): for δ < 0 the paper's formula exceeds 1 when u > 1 + δ, and a
+  fulfillment above 1 has no meaning, so it saturates;
+* a fulfillment computed from signals is clamped into [0, 1] (the range proof guarantees this for signals inside
+  their declared ranges; the clamp makes out-of-range signals harmless).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import ir
+
+
+def power_mean(values: list[np.ndarray], p: float) -> np.ndarray:
+    """M_p over a list of equally shaped arrays, p ≤ 0 or -inf, every value in [0, 1]."""
+    stack = np.clip(np.stack(np.broadcast_arrays(*values)).astype(float), 0.0, 1.0)
+    smallest = stack.min(axis=0)
+    if p == -math.inf:
+        return smallest
+    zero = smallest <= 0.0
+    safe = np.where(stack <= 0.0, 1.0, stack)
+    if p == 0:
+        result = np.exp(np.mean(np.log(safe), axis=0))
+    else:
+        scale = np.where(zero, 1.0, smallest)
+        result = scale * np.mean((safe / scale) ** p, axis=0) ** (1.0 / p)
+    return np.where(zero, 0.0, np.minimum(result, 1.0))
+
+
+def formula_value(node: ir.FormulaIR, leaves: np.ndarray, lets: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """u(node) for leaves of shape (..., n). Records every let's value in `lets` when given."""
+    if isinstance(node, ir.Leaf):
+        return np.clip(leaves[..., node.index], 0.0, 1.0)
+    if isinstance(node, ir.Const):
+        return np.full(leaves.shape[:-1], node.value)
+    if isinstance(node, ir.Mean):
+        values = [formula_value(o, leaves, lets) for o in node.operands]
+        if node.kind == "and":
+            return power_mean(values, node.p)
+        return 1.0 - power_mean([1.0 - v for v in values], node.p)
+    if isinstance(node, ir.Not):
+        return 1.0 - formula_value(node.operand, leaves, lets)
+    if isinstance(node, ir.Offset):
+        u = formula_value(node.operand, leaves, lets)
+        return np.minimum(1.0, (u + max(node.delta, 0.0)) / (1.0 + node.delta))
+    if isinstance(node, ir.Emphasis):
+        return formula_value(node.operand, leaves, lets) ** node.k
+    if isinstance(node, ir.Let):
+        value = formula_value(node.body, leaves, lets)
+        if lets is not None:
+            lets[node.name] = value
+        return value
+    raise TypeError(f"not a formula node: {node!r}")
+
+
+_UNARY = {"abs": np.abs, "exp": np.exp, "log": np.log, "sqrt": np.sqrt, "tanh": np.tanh, "sin": np.sin, "cos": np.cos}
+
+
+def real_value(node: ir.RealIR, signals: Mapping[str, np.ndarray]) -> np.ndarray:
+    """A real expression over signals; vector signals have a trailing axis of their size."""
+    if isinstance(node, ir.Num):
+        return np.asarray(node.value, dtype=float)
+    if isinstance(node, ir.Signal):
+        return np.asarray(signals[node.name], dtype=float)
+    if isinstance(node, ir.SignalElement):
+        return np.asarray(signals[node.name], dtype=float)[..., node.index]
+    if isinstance(node, ir.Unary):
+        return -real_value(node.operand, signals)
+    if isinstance(node, ir.Binary):
+        a, b = real_value(node.left, signals), real_value(node.right, signals)
+        if node.size is not None:
+            a, b = _align(a, node.left), _align(b, node.right)
+        with np.errstate(all="ignore"):
+            return {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "^": np.power}[node.op](a, b)
+    if isinstance(node, ir.Call):
+        args = [real_value(a, signals) for a in node.args]
+        if node.size is not None:
+            args = [_align(value, a) for value, a in zip(args, node.args)]
+        with np.errstate(all="ignore"):
+            return _call(node, args)
+    raise TypeError(f"not a real node: {node!r}")
+
+
+def _align(value: np.ndarray, node) -> np.ndarray:
+    # Inside a vector expression a scalar operand gets a trailing axis of 1, so it broadcasts along the element
+    # axis rather than against the batch axes.
+    return value[..., None] if node.size is None and value.ndim > 0 else value
+
+
+def _call(node: ir.Call, args: list[np.ndarray]) -> np.ndarray:
+    func = node.func
+    if func in _UNARY:
+        return _UNARY[func](args[0])
+    if func == "atan2":
+        return np.arctan2(args[0], args[1])
+    if func in ("min", "max"):
+        reduce = np.min if func == "min" else np.max
+        if len(args) == 1:
+            return reduce(args[0], axis=-1)
+        return reduce(np.stack(np.broadcast_arrays(*args)), axis=0)
+    if func == "clip":
+        return np.minimum(np.maximum(args[0], args[1]), args[2])
+    if func == "ramp":
+        x, lo, hi = args
+        return np.clip((x - lo) / (hi - lo), 0.0, 1.0)
+    if func == "bump":
+        x, center, width = args
+        return np.exp(-(((x - center) / width) ** 2))
+    if func == "norm":
+        return np.sqrt(np.sum(args[0] ** 2, axis=-1))
+    if func == "sum":
+        return np.sum(args[0], axis=-1)
+    if func == "mean":
+        return np.mean(args[0], axis=-1)
+    raise ValueError(f"unknown function {func}")
+
+
+def evaluate_spec(spec, fulfillments: Mapping[str, Any], signals: Mapping[str, Any]) -> dict[str, Any]:
+    """Evaluate a spec from caller-supplied fulfillments and/or signals (see `Spec.evaluate`)."""
+    signal_arrays = {name: np.asarray(value, dtype=float) for name, value in signals.items()}
+    columns: list[np.ndarray | None] = [None] * len(spec.leaves)
+    for name, info in spec.fulfillments.items():
+        if name in fulfillments:
+            value = np.asarray(fulfillments[name], dtype=float)
+            parts = [value] if info.size is None else [value[..., i] for i in range(info.size)]
+        elif info.definition is not None:
+            missing = [s for s in _signals_of(info.definition) if s not in signal_arrays]
+            if missing:
+                raise KeyError(f"fulfillment `{name}` needs signal(s) {', '.join(missing)}")
+            value = real_value(info.definition, signal_arrays)
+            # NaN only arises from signals outside their declared ranges; it counts as no fulfillment.
+            value = np.clip(np.nan_to_num(value, nan=0.0), 0.0, 1.0)
+            if info.size is None:
+                parts = [value]
+            elif info.definition.size is None:  # a scalar definition broadcast to every element
+                parts = [value] * info.size
+            else:
+                parts = [value[..., i] for i in range(info.size)]
+        else:
+            raise KeyError(f"fulfillment `{name}` is supplied by the caller; give a value for it")
+        for i, part in enumerate(parts):
+            columns[info.leaf_start + i] = part
+    batch = np.broadcast_shapes(*(np.shape(c) for c in columns)) if columns else ()
+    leaves = np.stack([np.broadcast_to(c, batch) for c in columns], axis=-1) if columns else np.zeros(batch + (0,))
+    lets: dict[str, np.ndarray] = {}
+    utility = formula_value(spec.utility, leaves, lets)
+    result: dict[str, Any] = {"utility": utility}
+    for name in spec.lets:
+        if name not in lets:  # an unused let still has a value worth showing
+            lets[name] = formula_value(spec.lets[name], leaves)
+        result[name] = lets[name]
+    result["fulfillments"] = {leaf: np.clip(leaves[..., i], 0.0, 1.0) for i, leaf in enumerate(spec.leaves)}
+    return result
+
+
+def _signals_of(node) -> list[str]:
+    return sorted({n.name for n in ir.walk(node) if isinstance(n, (ir.Signal, ir.SignalElement))})

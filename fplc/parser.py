@@ -1,0 +1,409 @@
+"""Source text -> `fplc.ast.Module`. The only module that imports Lark.
+
+The grammar (`grammar/fpl.lark`, installed as `fplc.grammar`) is LALR(1). The language is line-oriented, so
+each line is parsed on its own with the grammar's `line` rule: a syntax error on one line never hides the
+errors on the others, and error recovery needs no guesswork.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+from lark import Lark, Token, Tree
+from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
+
+from . import ast
+from .ast import Span
+from .diagnostics import Diagnostics
+
+# Deeper trees than this are refused with a diagnostic: later passes recurse over the tree, and no real spec
+# nests anywhere near this deep.
+MAX_DEPTH = 200
+
+# How the grammar's terminals read in an "expected ..." message.
+_TERMINAL_NAMES = {
+    "NAME": "a name",
+    "NUMBER": "a number",
+    "INT": "an integer",
+    "PARAM": "a parameter (a number or -inf)",
+    "OFFSET": "an offset `_δ` (e.g. `]_0.1`)",
+    "AND_SYM": "`∧`",
+    "AND_KW": "`and`",
+    "OR_SYM": "`∨`",
+    "OR_KW": "`or`",
+    "NOT_SYM": "`¬`",
+    "NOT_KW": "`not`",
+    "LPAR": "`(`",
+    "RPAR": "`)`",
+    "LSQB": "`[`",
+    "RSQB": "`]`",
+    "COMMA": "`,`",
+    "EQUAL": "`=`",
+    "CIRCUMFLEX": "`^`",
+    "PLUS": "`+`",
+    "MINUS": "`-`",
+    "STAR": "`*`",
+    "SLASH": "`/`",
+    "SIGNAL": "`signal`",
+    "FULFILLMENT": "`fulfillment`",
+    "LET": "`let`",
+    "UTILITY": "`utility`",
+    "IN": "`in`",
+    "$END": "the end of the line",
+}
+
+KEYWORDS = {"signal", "fulfillment", "let", "utility", "in", "and", "or", "not"}
+
+
+@lru_cache(maxsize=1)
+def grammar() -> Lark:
+    return Lark.open_from_package(
+        "fplc.grammar",
+        "fpl.lark",
+        start="line",
+        parser="lalr",
+        lexer="contextual",
+        propagate_positions=True,
+        maybe_placeholders=True,
+        cache=False,
+    )
+
+
+def parse(source: str, diagnostics: Diagnostics) -> ast.Module:
+    """Parse a whole file. Syntax errors go to `diagnostics`; the statements that did parse are returned."""
+    statements: list[ast.Statement] = []
+    for number, text in enumerate(source.split("\n"), start=1):
+        if not text.strip() or text.lstrip().startswith("#"):
+            continue
+        tree = _parse_line(text, number, diagnostics)
+        if tree is None or not tree.children or tree.children[0] is None:
+            continue
+        if _too_deep(tree, number, diagnostics):
+            continue
+        statement = _Builder(number, diagnostics).statement(tree.children[0])
+        if isinstance(statement, _Group):
+            statements.extend(statement)
+        elif statement is not None:
+            statements.append(statement)
+    return ast.Module(tuple(statements))
+
+
+# ---------------------------------------------------------------------------------------------- syntax errors
+def _parse_line(text: str, number: int, diagnostics: Diagnostics) -> Tree | None:
+    try:
+        return grammar().parse(text)
+    except UnexpectedInput as error:
+        _report_syntax_error(error, text, number, diagnostics)
+        return None
+    except RecursionError:  # pragma: no cover - the LALR parser is iterative; kept as a last line of defence
+        diagnostics.error("FPL003", Span(number, 1, number, len(text) + 1), "this line nests too deeply to parse")
+        return None
+
+
+def _expected(names) -> str:
+    readable = sorted({_TERMINAL_NAMES.get(name, f"`{name}`") for name in names if not name.startswith("_")})
+    if not readable:
+        return ""
+    if len(readable) > 6:
+        readable = readable[:6] + ["…"]
+    return "expected " + ", ".join(readable)
+
+
+def _report_syntax_error(error: UnexpectedInput, text: str, number: int, diagnostics: Diagnostics) -> None:
+    end = len(text) + 1
+    if isinstance(error, UnexpectedEOF) or (isinstance(error, UnexpectedToken) and error.token.type == "$END"):
+        expected = error.expected if isinstance(error, UnexpectedEOF) else error.accepts or error.expected
+        column = len(text.rstrip()) + 1
+        diagnostics.error(
+            "FPL001",
+            Span(number, column, number, column + 1),
+            "this line ends too early",
+            label=_expected(expected),
+            hint=_statement_hint(text),
+        )
+        return
+    if isinstance(error, UnexpectedCharacters):
+        column = error.column
+        char = text[column - 1] if 0 < column <= len(text) else "?"
+        message = f"unexpected character {char!r}"
+        hint = _character_hint(char) or _statement_hint(text)
+        diagnostics.error(
+            "FPL001",
+            Span(number, column, number, column + 1),
+            message,
+            label=_expected(error.allowed or ()),
+            hint=hint,
+        )
+        return
+    if isinstance(error, UnexpectedToken):
+        token = error.token
+        column = token.column or 1
+        width = max(1, len(str(token)))
+        message = f"unexpected {_describe_token(token)}"
+        diagnostics.error(
+            "FPL001",
+            Span(number, column, number, min(column + width, end + 1)),
+            message,
+            label=_expected(error.accepts or error.expected),
+            hint=_token_hint(token, text) or _statement_hint(text),
+        )
+        return
+    diagnostics.error("FPL001", Span(number, 1, number, end), "syntax error")  # pragma: no cover
+
+
+def _describe_token(token: Token) -> str:
+    value = str(token)
+    if token.type in ("NAME",) and value in KEYWORDS:
+        return f"keyword `{value}`"
+    if token.type == "NAME":
+        return f"name `{value}`"
+    if token.type in ("NUMBER", "INT", "PARAM"):
+        return f"number `{value}`"
+    return f"`{value}`"
+
+
+def _character_hint(char: str) -> str:
+    if char in "<>":
+        return "FPL has no comparisons; express a threshold as a fulfillment, e.g. `ramp(x, lo, hi)`"
+    if char == "=":
+        return "`=` appears once per statement, right after the name being defined"
+    if char == "~":
+        return "negation is spelled `¬`, `!` or `not`"
+    if char in "'\"":
+        return "FPL has no strings"
+    if char == "\x00" or not char.isprintable():
+        return "the file contains a control or binary character; is this really an .fpl text file?"
+    return ""
+
+
+def _token_hint(token: Token, text: str) -> str:
+    value = str(token)
+    if value == "^":
+        return "a power mean's parameter follows its operator directly: `a ∧^-1 b`; emphasis is `φ^k` with k > 0"
+    if token.type == "NAME" and value in ("and", "or", "not"):
+        return f"`{value}` is an operator keyword and cannot name a fulfillment"
+    return ""
+
+
+def _statement_hint(text: str) -> str:
+    first = text.split()[0] if text.split() else ""
+    if first == "signal":
+        return "a signal reads `signal name in [lo, hi]` or `signal name[n] in [lo, hi]`"
+    if first == "fulfillment":
+        return "a fulfillment reads `fulfillment name = expression`, `fulfillment name[n] = …` or `fulfillment a, b`"
+    if first == "let":
+        return "a let reads `let name = formula`"
+    if first == "utility":
+        return "the utility reads `utility = formula`, e.g. `utility = a ∧^-1 b`"
+    if first in ("", "#"):
+        return ""
+    return "a statement starts with `signal`, `fulfillment`, `let` or `utility`"
+
+
+def _too_deep(tree: Tree, number: int, diagnostics: Diagnostics) -> bool:
+    stack = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            span = _meta_span(node, number)
+            diagnostics.error(
+                "FPL003",
+                span,
+                f"expression nests more than {MAX_DEPTH} levels deep",
+                hint="split it into named parts with `let` (formulas) or several fulfillments",
+            )
+            return True
+        stack.extend((child, depth + 1) for child in node.children if isinstance(child, Tree))
+    return False
+
+
+def _meta_span(node: Tree, number: int) -> Span:
+    meta = node.meta
+    if getattr(meta, "empty", True):
+        return Span(number, 1, number, 2)
+    return Span(number, meta.column, number, meta.end_column)
+
+
+def _number(text: str) -> float:
+    cleaned = text.replace(" ", "").replace("\t", "")
+    if cleaned.lstrip("+-") == "inf":
+        return -math.inf if cleaned.startswith("-") else math.inf
+    return float(cleaned)
+
+
+# ---------------------------------------------------------------------------------------------- tree -> AST
+class _Builder:
+    """Turns one line's Lark tree into an `ast` statement. Lark lines are 1; `number` is the file line."""
+
+    def __init__(self, number: int, diagnostics: Diagnostics):
+        self.number = number
+        self.diagnostics = diagnostics
+
+    def span(self, item) -> Span:
+        if isinstance(item, Token):
+            return Span(self.number, item.column, self.number, item.end_column)
+        return _meta_span(item, self.number)
+
+    # statements
+    def statement(self, tree: Tree) -> ast.Statement | None:
+        kind = tree.data
+        if kind == "signal_decl":
+            name, size, lo, hi = tree.children
+            return ast.SignalDecl(
+                str(name), self.size(size), self.real(lo), self.real(hi), self.span(tree), self.span(name)
+            )
+        if kind == "fulfillment_decl":
+            *names, definition = tree.children
+            expr = self.real(definition) if definition is not None else None
+            if expr is not None and len(names) > 1:
+                self.diagnostics.error(
+                    "FPL001",
+                    self.span(names[1]),
+                    "a fulfillment with a definition declares one name",
+                    hint="write one `fulfillment name = …` line per definition",
+                )
+            decls = []
+            for declared in names:
+                name, size = declared.children
+                decls.append(
+                    ast.FulfillmentDecl(str(name), self.size(size), expr, self.span(tree), self.span(name))
+                )
+            return decls[0] if len(decls) == 1 else _Group(tuple(decls))
+        if kind == "let_decl":
+            name, formula = tree.children
+            return ast.LetDecl(str(name), self.formula(formula), self.span(tree), self.span(name))
+        if kind == "utility_decl":
+            (formula,) = tree.children
+            return ast.UtilityDecl(self.formula(formula), self.span(tree))
+        raise AssertionError(f"unhandled statement {kind}")  # pragma: no cover
+
+    def size(self, size: Tree | None) -> int | None:
+        if size is None:
+            return None
+        (token,) = size.children
+        return int(token)
+
+    # real expressions
+    def real(self, tree) -> ast.RealExpr:
+        if isinstance(tree, Token):  # pragma: no cover - all real atoms are aliased rules
+            return ast.Name(str(tree), self.span(tree))
+        kind, children, span = tree.data, tree.children, self.span(tree)
+        if kind == "number":
+            (token,) = children
+            return ast.Number(float(token), str(token), span)
+        if kind == "name":
+            (token,) = children
+            return ast.Name(str(token), span)
+        if kind == "index":
+            name, index = children
+            return ast.Index(str(name), int(index), span, self.span(index))
+        if kind == "call":
+            name, *args = children
+            args = tuple(self.real(a) for a in args if a is not None)
+            return ast.Call(str(name), args, span, self.span(name))
+        if kind == "neg":
+            (operand,) = children
+            return ast.Unary("-", self.real(operand), span)
+        if kind == "unary":  # unary plus
+            return self.real(children[0])
+        ops = {"add": "+", "sub": "-", "mul": "*", "div": "/", "pow": "^"}
+        if kind in ops:
+            left, right = children
+            return ast.Binary(ops[kind], self.real(left), self.real(right), span)
+        raise AssertionError(f"unhandled real expression {kind}")  # pragma: no cover
+
+    # formulas
+    def formula(self, tree) -> ast.Formula:
+        kind, children, span = tree.data, tree.children, self.span(tree)
+        if kind == "ref":
+            (token,) = children
+            return ast.Ref(str(token), span)
+        if kind == "element":
+            name, index = children
+            return ast.Element(str(name), int(index), span, self.span(index))
+        if kind == "constant":
+            (token,) = children
+            return ast.Constant(float(token), str(token), span)
+        if kind == "negate":
+            _, operand = children
+            return ast.Not(self.formula(operand), span)
+        if kind == "emphasize":
+            operand, k = children
+            return ast.Emphasis(self.formula(operand), _number(str(k)), str(k).replace(" ", ""), span, self.span(k))
+        if kind == "offset":
+            operand, delta = children
+            text = str(delta)[1:].replace(" ", "")
+            return ast.Offset(self.formula(operand), float(text), text, span, self.span(delta))
+        if kind in ("and_call", "or_call"):
+            op, *operands = children
+            p, p_text = self.param(op)
+            return ast.PowerMean(
+                "and" if kind == "and_call" else "or",
+                p,
+                p_text,
+                tuple(self.formula(o) for o in operands),
+                "call",
+                span,
+                (self.span(op),),
+            )
+        if kind in ("and_chain", "or_chain"):
+            operands = [self.formula(c) for c in children[0::2]]
+            ops = children[1::2]
+            params = [self.param(op) for op in ops]
+            if len({p for p, _ in params}) > 1:
+                self.mixed_chain(kind, operands, ops, params)
+            p, p_text = params[0]
+            return ast.PowerMean(
+                "and" if kind == "and_chain" else "or",
+                p,
+                p_text,
+                tuple(operands),
+                "infix",
+                span,
+                tuple(self.span(op) for op in ops),
+            )
+        raise AssertionError(f"unhandled formula {kind}")  # pragma: no cover
+
+    def param(self, op: Tree) -> tuple[float, str]:
+        _, param = op.children
+        if param is None:
+            return 0.0, ""
+        text = str(param).replace(" ", "").replace("\t", "")
+        return _number(text), text
+
+    def mixed_chain(self, kind, operands, ops, params) -> None:
+        symbol = "∧" if kind == "and_chain" else "∨"
+        spelled = [f"{symbol}^{t}" if t else symbol for _, t in params]
+        first, second = self.span(ops[0]), self.span(ops[1])
+        names = [_short(o) for o in operands[:3]]
+        suggestions = []
+        if len(operands) == 3:
+            a, b, c = names
+            suggestions = [f"`({a} {spelled[0]} {b}) {spelled[1]} {c}`", f"`{a} {spelled[0]} ({b} {spelled[1]} {c})`"]
+        self.diagnostics.error(
+            "FPL101",
+            Span.merge(first, second),
+            f"this chain mixes {spelled[0]} and {spelled[1]}",
+            label="the power mean is not associative, so the grouping changes the value",
+            hint=("add parentheses: " + " or ".join(suggestions))
+            if suggestions
+            else "add parentheses to say which operands each power mean takes",
+        )
+
+
+def _short(formula: ast.Formula) -> str:
+    if isinstance(formula, ast.Ref):
+        return formula.id
+    if isinstance(formula, ast.Element):
+        return f"{formula.id}[{formula.index}]"
+    if isinstance(formula, ast.Constant):
+        return formula.text
+    return "…"
+
+
+class _Group(tuple):
+    """`fulfillment a, b` declares several names in one statement; `parse` flattens it."""
+
+    def __new__(cls, decls):
+        return super().__new__(cls, decls)
