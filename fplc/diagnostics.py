@@ -127,7 +127,9 @@ def render(diagnostic: Diagnostic, source: str, filename: str, color: bool = Fal
     tint = red if diagnostic.severity == "error" else yellow
     span = diagnostic.span
     lines = source.splitlines()
-    head = f"{bold}{filename}:{span.line}:{span.column}: {tint}{diagnostic.severity}[{diagnostic.code}]{reset}{bold}: {diagnostic.message}{reset}"
+    # The code is in the JSON output (`fplc check --json`), not the headline: the headline is for the person.
+    where = f"{filename}:{span.line}:{span.column}" if span.line > 0 else filename
+    head = f"{bold}{where}: {tint}{diagnostic.severity}{reset}{bold}: {diagnostic.message}{reset}"
     out = [head]
     if 1 <= span.line <= len(lines):
         text = lines[span.line - 1].replace("\t", " ")
@@ -136,7 +138,7 @@ def render(diagnostic: Diagnostic, source: str, filename: str, color: bool = Fal
             text, shift = text[start : start + 160], start
         else:
             shift = 0
-        gutter = str(span.line)
+        gutter = f"  {span.line}"
         pad = " " * len(gutter)
         out.append(f"{blue}{gutter} |{reset} {text}")
         column = max(1, span.column - shift)

@@ -1,0 +1,5 @@
+"""`python -m fplc` is the `fplc` command."""
+
+from .cli import main
+
+main()

@@ -1,0 +1,93 @@
+"""The `fplc` command line. The only package that knows typer and rich.
+
+Exit codes: 0 ok, 1 the spec (or the job) has errors, 2 usage error. Each command lives in its own module and
+registers itself in the block marked `# commands` below.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+app = typer.Typer(
+    name="fplc",
+    help="Fulfillment Priority Logic: check, evaluate, format, bound, compile and train on .fpl specs.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+EXIT_OK, EXIT_ERRORS, EXIT_USAGE = 0, 1, 2
+
+out = Console(highlight=False, soft_wrap=True, markup=False)
+err = Console(stderr=True, highlight=False, soft_wrap=True, markup=False)
+
+
+def usage_error(message: str) -> "typer.Exit":
+    """Print a usage error and return the Exit to raise (exit code 2)."""
+    err.print(f"[bold red]error[/]: {message}", markup=True)
+    return typer.Exit(EXIT_USAGE)
+
+
+def render_diagnostics(error_or_diagnostics, source: str = "", filename: str = "") -> None:
+    """Print diagnostics to stderr in the compiler format, coloured when stderr is a terminal."""
+    from ..diagnostics import SpecError, render_all
+
+    if isinstance(error_or_diagnostics, SpecError):
+        diagnostics, source, filename = error_or_diagnostics.diagnostics, error_or_diagnostics.source, error_or_diagnostics.filename
+    else:
+        diagnostics = error_or_diagnostics
+    if not diagnostics:
+        return
+    color = err.is_terminal and not os.environ.get("NO_COLOR")
+    sys.stderr.write(render_all(diagnostics, source, filename, color=color) + "\n")
+    sys.stderr.flush()
+
+
+def load_spec(path: Path, show_warnings: bool = True):
+    """Load a spec for a command: prints its diagnostics and exits 1 on errors, 2 if the file does not exist."""
+    import fplc
+
+    if str(path) != "-" and not path.exists():
+        raise usage_error(f"no such file: {path}")
+    if str(path) != "-" and path.is_dir():
+        raise usage_error(f"{path} is a directory; pass an .fpl file")
+    try:
+        if str(path) == "-":
+            spec = fplc.loads(sys.stdin.read(), name="<stdin>")
+        else:
+            spec = fplc.load(path)
+    except fplc.SpecError as error:
+        render_diagnostics(error)
+        raise typer.Exit(EXIT_ERRORS) from None
+    if show_warnings:
+        render_diagnostics(list(spec.warnings), spec.source, spec.filename)
+    return spec
+
+
+# commands
+from . import check as _check  # noqa: E402,F401
+from . import evaluate as _evaluate  # noqa: E402,F401
+from . import fmt as _fmt  # noqa: E402,F401
+
+
+def main() -> None:
+    """Console-script entry point: no Python traceback reaches a user unless FPLC_DEBUG is set."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        sys.exit(130)
+    except SystemExit:
+        raise
+    except Exception as error:  # a bug in fplc, not in the user's input: say so plainly
+        if os.environ.get("FPLC_DEBUG"):
+            raise
+        err.print(f"[bold red]internal error[/]: {type(error).__name__}: {error}", markup=True)
+        err.print("This is a bug in fplc; rerun with FPLC_DEBUG=1 for the traceback and please report it.")
+        sys.exit(EXIT_ERRORS)

@@ -1,0 +1,114 @@
+"""`fplc check SPEC...`: check specs and print one summary line each (or JSON with --json)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from . import EXIT_ERRORS, EXIT_OK, app, render_diagnostics, usage_error
+
+
+def describe_operator(kind: str, p: float) -> str:
+    symbol = "∧" if kind == "and" else "∨"
+    if p == -math.inf:
+        return f"{symbol}^-inf"
+    return f"{symbol}^{p:g}"
+
+
+def describe_utility(node) -> str:
+    from .. import ir
+
+    if isinstance(node, ir.Let):
+        return f"`{node.name}` = {describe_utility(node.body)}"
+    if isinstance(node, ir.Mean):
+        return f"{describe_operator(node.kind, node.p)} of {len(node.operands)} terms"
+    if isinstance(node, ir.Leaf):
+        return f"the single fulfillment {node.name}"
+    if isinstance(node, ir.Const):
+        return f"the constant {node.value:g}"
+    names = {ir.Not: "a negation", ir.Offset: "a priority offset", ir.Emphasis: "an emphasis"}
+    return names[type(node)]
+
+
+def summary(spec) -> dict:
+    parts = [f"{f.name}[{f.size}]" if f.size is not None else f.name for f in spec.fulfillments.values()]
+    return {
+        "file": spec.filename,
+        "ok": True,
+        "leaves": list(spec.leaves),
+        "fulfillments": {f.name: {"size": f.size, "computed": f.definition is not None,
+                                  "interval": list(f.interval)} for f in spec.fulfillments.values()},
+        "signals": {s.name: {"size": s.size, "range": [s.lo, s.hi]} for s in spec.signals.values()},
+        "lets": list(spec.lets),
+        "utility": describe_utility(spec.utility),
+        "text": (f"{spec.filename}: ok — {len(spec.leaves)} fulfillment{'s' if len(spec.leaves) != 1 else ''} "
+                 f"({', '.join(parts)}), {len(spec.signals)} signal{'s' if len(spec.signals) != 1 else ''}, "
+                 f"utility {describe_utility(spec.utility)}"),
+    }
+
+
+@app.command()
+def check(
+    specs: List[Path] = typer.Argument(..., help="One or more .fpl files ('-' reads standard input)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object per run for tools."),
+    env: Optional[str] = typer.Option(None, "--env", help="Also check the spec's signals against a Gymnasium env."),
+    werror: bool = typer.Option(False, "--warnings-as-errors", help="Exit 1 when there are warnings."),
+) -> None:
+    """Check specs: syntax, names, types, shapes, parameters, and that every fulfillment provably lies in [0, 1]."""
+    import fplc
+    from ..diagnostics import SpecError
+
+    results, failed = [], False
+    for path in specs:
+        if str(path) != "-" and not path.exists():
+            raise usage_error(f"no such file: {path}")
+        if str(path) != "-" and path.is_dir():
+            raise usage_error(f"{path} is a directory; pass an .fpl file")
+        try:
+            if str(path) == "-":
+                text, name = sys.stdin.read(), "<stdin>"
+            else:
+                text, name = fplc.read_source(path), str(path)
+            spec, diagnostics = fplc.check_text(text, name)
+        except SpecError as error:  # unreadable file
+            spec, diagnostics, text, name = None, error.diagnostics, error.source, error.filename
+        problems = []
+        if spec is not None and env is not None:
+            problems = _env_problems(spec, env)
+        has_errors = spec is None or bool(problems) or (werror and bool(diagnostics))
+        failed = failed or has_errors
+        if as_json:
+            entry = summary(spec) if spec is not None else {"file": name, "ok": False}
+            entry["ok"] = not has_errors
+            entry["diagnostics"] = [d.to_json(name) for d in diagnostics]
+            if env is not None:
+                entry["env"] = {"id": env, "problems": problems}
+            results.append(entry)
+            continue
+        render_diagnostics(diagnostics, text, name)
+        for problem in problems:
+            sys.stderr.write(f"{name}: error: {problem}\n")
+        if spec is not None and not problems:
+            line = summary(spec)["text"]
+            if env is not None:
+                line += f"; signals match {env}"
+            sys.stdout.write(line + "\n")
+        elif spec is None:
+            count = sum(1 for d in diagnostics if d.severity == "error")
+            sys.stderr.write(f"{name}: {count} error{'s' if count != 1 else ''}\n")
+    if as_json:
+        sys.stdout.write(json.dumps(results[0] if len(results) == 1 else results, indent=2, ensure_ascii=False) + "\n")
+    raise typer.Exit(EXIT_ERRORS if failed else EXIT_OK)
+
+
+def _env_problems(spec, env_id: str) -> list[str]:
+    try:
+        from ..runtime.adapters import check_signals
+    except ImportError as error:
+        raise usage_error(f"--env needs the RL extra (pip install 'fplc[rl]'): {error}") from None
+    return list(check_signals(spec, env_id))
