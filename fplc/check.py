@@ -129,7 +129,8 @@ class _Checker:
                 "this spec has no utility",
                 hint="add a line `utility = …` composing the fulfillments, e.g. `utility = a ∧^-1 b`",
             )
-        self.unused()
+        if not self.d.errors:  # with errors, "never used" is mostly an echo of a use that failed to check
+            self.unused()
         if self.d.errors or utility is None:
             return None
         return Spec(

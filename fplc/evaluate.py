@@ -35,7 +35,8 @@ def power_mean(values: list[np.ndarray], p: float) -> np.ndarray:
         result = np.exp(np.mean(np.log(safe), axis=0))
     else:
         scale = np.where(zero, 1.0, smallest)
-        result = scale * np.mean((safe / scale) ** p, axis=0) ** (1.0 / p)
+        with np.errstate(over="ignore"):  # x/m overflows only for subnormal m, and then (x/m)^p = 0 is right
+            result = scale * np.mean((safe / scale) ** p, axis=0) ** (1.0 / p)
     return np.where(zero, 0.0, np.minimum(result, 1.0))
 
 

@@ -251,7 +251,7 @@ class _Builder:
         if kind == "signal_decl":
             name, size, lo, hi = tree.children
             return ast.SignalDecl(
-                str(name), self.size(size), self.real(lo), self.real(hi), self.span(tree), self.span(name)
+                self.name(name), self.size(size), self.real(lo), self.real(hi), self.span(tree), self.span(name)
             )
         if kind == "fulfillment_decl":
             *names, definition = tree.children
@@ -267,16 +267,23 @@ class _Builder:
             for declared in names:
                 name, size = declared.children
                 decls.append(
-                    ast.FulfillmentDecl(str(name), self.size(size), expr, self.span(tree), self.span(name))
+                    ast.FulfillmentDecl(self.name(name), self.size(size), expr, self.span(tree), self.span(name))
                 )
             return decls[0] if len(decls) == 1 else _Group(tuple(decls))
         if kind == "let_decl":
             name, formula = tree.children
-            return ast.LetDecl(str(name), self.formula(formula), self.span(tree), self.span(name))
+            return ast.LetDecl(self.name(name), self.formula(formula), self.span(tree), self.span(name))
         if kind == "utility_decl":
             (formula,) = tree.children
             return ast.UtilityDecl(self.formula(formula), self.span(tree))
         raise AssertionError(f"unhandled statement {kind}")  # pragma: no cover
+
+    def name(self, token: Token) -> str:
+        # The contextual lexer reads a keyword as a NAME where no keyword can stand (`fulfillment and`).
+        if str(token) in KEYWORDS:
+            self.diagnostics.error("FPL001", self.span(token), f"`{token}` is a keyword and cannot be a name",
+                                   hint="choose another name")
+        return str(token)
 
     def size(self, size: Tree | None) -> int | None:
         if size is None:
