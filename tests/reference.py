@@ -21,7 +21,10 @@ def power_mean(xs: list[float], p: float) -> float:
         return 0.0
     if p == 0:
         return math.prod(xs) ** (1.0 / len(xs))
-    return (sum(x**p for x in xs) / len(xs)) ** (1.0 / p)
+    try:
+        return (sum(x**p for x in xs) / len(xs)) ** (1.0 / p)
+    except OverflowError:  # x^p beyond float range: the mean is below ~1e-30, zero to any tolerance used here
+        return 0.0
 
 
 def formula(node, leaves: list[float]) -> float:
