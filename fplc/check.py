@@ -270,8 +270,12 @@ class _Checker:
             return declared
         if name in self.later:
             kind, where = self.later[name]
-            self.d.error("FPL012", span, f"`{name}` is used before its definition on line {where.line}",
-                         hint="move the definition above this line")
+            if where.line == span.line:
+                self.d.error("FPL012", span, f"`{name}` refers to itself",
+                             hint="a definition can only use names defined on the lines above it")
+            else:
+                self.d.error("FPL012", span, f"`{name}` is used before its definition on line {where.line}",
+                             hint="move the definition above this line")
         else:
             close = _closest(name, list(self.declared) + list(CONSTANTS))
             self.d.error("FPL011", span, f"unknown name `{name}`",
