@@ -1,0 +1,111 @@
+"""The examples: each runs by the command in its docstring, and the toy study shows what the paper describes."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+
+
+def load_example(name: str):
+    path = EXAMPLES / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while the class body runs
+    spec.loader.exec_module(module)
+    return module
+
+
+def docstring_commands(name: str) -> list[str]:
+    doc = load_example(name).__doc__
+    return [line.strip() for line in doc.splitlines() if line.strip().startswith(".venv/bin/python examples/")]
+
+
+# ---------------------------------------------------------------------------------------------- toy competition
+@pytest.fixture(scope="module")
+def toy():
+    pytest.importorskip("torch")
+    module = load_example("toy_competition")
+    return module, module.run(module.Settings())
+
+
+def test_conjunction_converges_to_a_compromise(toy):
+    _, paths = toy
+    start, end = paths["conjunction"][0], paths["conjunction"][-1]
+    assert abs(end[0] - end[1]) < 0.02
+    assert end.min() > start.max() + 0.3  # both grew: a compromise, not one given up
+
+
+def test_disjunction_lets_the_initially_larger_win(toy):
+    _, paths = toy
+    start, end = paths["disjunction"][0], paths["disjunction"][-1]
+    assert start[0] > start[1]
+    assert end[0] > 0.95 and end[1] < 0.05
+
+
+def test_offset_serves_f1_first_until_the_threshold_then_both(toy):
+    _, paths = toy
+    f0, f1 = paths["offset"][:, 0], paths["offset"][:, 1]
+    # When f1 has made half of its gain, f0 has made less than a quarter of its own ...
+    halfway = int(np.argmax(f1 >= f1[0] + 0.5 * (f1[-1] - f1[0])))
+    assert f0[halfway] - f0[0] < 0.25 * (f0[-1] - f0[0])
+    # ... and then f0 grows as well: both end well above where they started, f1 ahead.
+    assert f0[-1] - f0[0] > 0.2 and f1[-1] > f0[-1] > 0.3
+
+
+def test_linear_utility_behaves_like_the_disjunction(toy):
+    module, paths = toy
+    end = paths["linear"][-1]
+    assert end[0] > 0.85 and end[1] < 0.15
+    assert end[0] - end[1] > 0.7  # winner takes most, the opposite of the conjunction's compromise
+    # M_1 is not an FPL operator: the checker rejects the positive p it would need.
+    import fplc
+
+    with pytest.raises(fplc.SpecError) as error:
+        fplc.loads("fulfillment f0, f1\nutility = f0 ∧^1 f1\n")
+    assert [d.code for d in error.value.errors] == ["FPL100"]
+
+
+def test_toy_gradients_flow_through_the_compiled_torch_utility(toy):
+    import torch
+
+    module, _ = toy
+    utility = module.utilities(module.Settings())["conjunction"][1]
+    F = torch.tensor([0.2, 0.8], dtype=torch.float64, requires_grad=True)
+    utility(F).backward()
+    # d/df0 sqrt(f0 f1) = sqrt(f1 / f0) / 2
+    assert F.grad.numpy() == pytest.approx([0.5 * (0.8 / 0.2) ** 0.5, 0.5 * (0.2 / 0.8) ** 0.5])
+
+
+def run_docstring_command(name: str, tmp_path: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    """Run the example's documented command that names an output (`-o PATH`), writing under tmp_path instead."""
+    commands = [c for c in docstring_commands(name) if " -o " in c]
+    assert commands, f"examples/{name}.py's docstring shows how to run it with -o"
+    args = commands[0].split()
+    args[args.index("-o") + 1] = str(tmp_path / Path(args[args.index("-o") + 1]).name)
+    assert args[0] == ".venv/bin/python"
+    return subprocess.run([sys.executable, *args[1:]], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_toy_example_runs_by_its_docstring_command(tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("matplotlib")
+    result = run_docstring_command("toy_competition", tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "toy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "conjunction" in result.stdout and "wrote" in result.stdout
+
+
+def test_toy_example_explains_a_bad_parameter(tmp_path):
+    pytest.importorskip("torch")
+    result = subprocess.run([sys.executable, "examples/toy_competition.py", "-o", str(tmp_path / "x.png"),
+                             "--p", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2
+    assert "p ≤ 0" in result.stderr and "Traceback" not in result.stderr
