@@ -1,0 +1,306 @@
+"""The one code generator: `fplc.ir` -> the source of a standalone Python module for a `Target`.
+
+The module it writes is the runtime of the target (copied verbatim) followed by three functions:
+
+    utility(F)            (..., n) fulfillments -> (...) utility
+    nodes(F)              -> {let name: (...), ..., "utility": (...)}
+    fulfillments(signals) {signal name: (..., *shape)} -> (..., n) in `LEAVES` order
+
+Each IR node becomes one line (SSA style), so the module reads like the spec. Equal subtrees are computed once
+(the IR is hashable data, so a dict finds them), lets keep their names, constant subtrees are folded here with
+the reference interpreter's own arithmetic, and a constant that meets an array is materialised once.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+from .. import ir
+from .targets import Target
+
+HEADER = '''"""{name}: the FPL spec `{filename}` compiled for {target} by fplc {version}.
+
+Generated code; regenerate it with `fplc compile {filename} --target {target}` rather than editing it.
+Depends on {library} only. Numerical rules: fplc's docs/numerics.md.
+
+    utility(F)             F: (..., {n}) fulfillments in LEAVES order -> (...) utility
+    nodes(F)               -> dict of every let and "utility"
+    fulfillments(signals)  dict of signal arrays (..., *shape) -> (..., {n}) fulfillments
+
+The spec:
+{source}
+"""
+'''
+
+
+def _literal(value: float) -> str:
+    if math.isinf(value) or math.isnan(value):
+        return f'float("{value}")'
+    return repr(float(value))
+
+
+def _indent(lines: list[str], depth: int = 1) -> list[str]:
+    return ["    " * depth + line if line else line for line in lines]
+
+
+# ---------------------------------------------------------------------------------------------- formulas
+class _Formulas:
+    """Emits the statements of one function over the leaf variables x0 … x{n-1}."""
+
+    def __init__(self, spec):
+        self.spec = spec
+        self.lines: list[str] = []
+        self.values: dict[object, str | float] = {}  # node -> variable name, or a folded constant
+        self.constants: dict[float, str] = {}
+        self.negations: dict[str, str] = {}  # variable -> the variable it is 1 - of
+        self.temporaries = 0
+
+    def temp(self, expression: str, comment: str = "") -> str:
+        name = f"t{self.temporaries}"
+        self.temporaries += 1
+        self.lines.append(f"{name} = {expression}" + (f"  # {comment}" if comment else ""))
+        return name
+
+    def negate(self, value: str | float) -> str | float:
+        """1 - value; ¬¬x is x itself, which is also closer to the exact value than 1 - (1 - x)."""
+        if isinstance(value, float):
+            return 1.0 - value
+        if value in self.negations:
+            return self.negations[value]
+        name = self.temp(f"1.0 - {value}")
+        self.negations[name] = value
+        return name
+
+    def array(self, value: str | float) -> str:
+        """An operand that must be an array: a folded constant becomes one (once per distinct value)."""
+        if isinstance(value, str):
+            return value
+        if value not in self.constants:
+            name = f"c{len(self.constants)}"
+            self.lines.append(f"{name} = _full(F, {_literal(value)})")
+            self.constants[value] = name
+        return self.constants[value]
+
+    def value(self, node) -> str | float:
+        if node in self.values:
+            return self.values[node]
+        result = self._value(node)
+        self.values[node] = result
+        return result
+
+    def _value(self, node) -> str | float:
+        if isinstance(node, ir.Leaf):
+            return f"x{node.index}"
+        if isinstance(node, ir.Const):
+            return float(node.value)
+        if isinstance(node, ir.Let):
+            body = self.value(node.body)
+            if isinstance(body, float):
+                return body
+            name = f"let_{node.name}"
+            if body.startswith("t") and self.lines and self.lines[-1].startswith(f"{body} = "):
+                # The let names the line that computes its body, rather than copying it.
+                self.lines[-1] = name + self.lines[-1][len(body):]
+                self.values = {k: name if v == body else v for k, v in self.values.items()}
+                self.negations = {(name if k == body else k): (name if v == body else v)
+                                  for k, v in self.negations.items()}
+            else:
+                self.lines.append(f"{name} = {body}")
+            return name
+        if isinstance(node, ir.Not):
+            return self.negate(self.value(node.operand))
+        if isinstance(node, ir.Offset):
+            return self.offset(node)
+        if isinstance(node, ir.Emphasis):
+            operand = self.value(node.operand)
+            if isinstance(operand, float):
+                return operand**node.k
+            return self.temp(f"_emph({operand}, {_literal(node.k)})")
+        if isinstance(node, ir.Mean):
+            return self.mean(node)
+        raise TypeError(f"the code generator has no rule for {type(node).__name__}")  # pragma: no cover
+
+    def offset(self, node: ir.Offset) -> str | float:
+        operand, delta = self.value(node.operand), node.delta
+        if isinstance(operand, float):
+            return min(1.0, (operand + max(delta, 0.0)) / (1.0 + delta))
+        if delta == 0:
+            return operand
+        if delta > 0:
+            # 1 - (1 - u)/(1 + δ) equals (u + δ)/(1 + δ) and is ≤ 1 in floating point too (it is exactly 1 at u = 1),
+            # so a ¬ above it never sees a negative value.
+            return self.temp(f"1.0 - (1.0 - {operand}) / {_literal(1.0 + delta)}", f"[·]_{delta:g}")
+        return self.temp(f"_cap1({operand} / {_literal(1.0 + delta)})", f"[·]_{delta:g}")
+
+    def mean(self, node: ir.Mean) -> str | float:
+        operands = [self.value(o) for o in node.operands]
+        negate = node.kind == "or"
+        if negate:  # φ ∨^p ψ = ¬(¬φ ∧^p ¬ψ)
+            operands = [self.negate(o) for o in operands]
+        if all(isinstance(o, float) for o in operands):
+            from ..evaluate import power_mean
+            import numpy as np
+
+            folded = float(power_mean([np.asarray(o) for o in operands], node.p))
+            return 1.0 - folded if negate else folded
+        if len(operands) == 1:
+            result = operands[0]
+        else:
+            args = "[" + ", ".join(self.array(o) for o in operands) + "]"
+            if node.p == -math.inf:
+                call = f"_and_min({args})"
+            elif node.p == 0:
+                call = f"_and_geo({args})"
+            else:
+                call = f"_and_pow({args}, {_literal(node.p)})"
+            result = self.temp(call, _describe(node))
+        return self.negate(result) if negate else result
+
+
+def _describe(node: ir.Mean) -> str:
+    p = "-inf" if node.p == -math.inf else f"{node.p:g}"
+    return f"{'∧' if node.kind == 'and' else '∨'}^{p} of {len(node.operands)}"
+
+
+# ---------------------------------------------------------------------------------------------- real expressions
+class _Reals:
+    """Real expressions over signals, as nested expressions (they are small); constants folded."""
+
+    def __init__(self, target: Target, declared):
+        self.target = target
+        self.declared = declared  # Spec.signals
+        self.signals: dict[str, str] = {}  # signal name -> variable
+        self.lines: list[str] = []
+
+    def signal(self, name: str) -> str:
+        if name not in self.signals:
+            variable = f"s_{name}"
+            self.lines.append(f"{variable} = _signal(signals, {name!r}, {self.declared[name].size!r})")
+            self.signals[name] = variable
+        return self.signals[name]
+
+    def expression(self, node) -> str | float:
+        if _is_constant(node):
+            from ..evaluate import real_value
+
+            return float(real_value(node, {}))
+        if isinstance(node, ir.Signal):
+            return self.signal(node.name)
+        if isinstance(node, ir.SignalElement):
+            return f"{self.signal(node.name)}[..., {node.index}]"
+        if isinstance(node, ir.Unary):
+            return f"(-{self.operand(node.operand, node.size)})"
+        if isinstance(node, ir.Binary):
+            left, right = self.operand(node.left, node.size), self.operand(node.right, node.size)
+            op = "**" if node.op == "^" else node.op
+            return f"({left} {op} {right})"
+        if isinstance(node, ir.Call):
+            return self.call(node)
+        raise TypeError(f"the code generator has no rule for {type(node).__name__}")  # pragma: no cover
+
+    def operand(self, node, size: int | None) -> str:
+        value = self.expression(node)
+        if isinstance(value, float):
+            return _literal(value)
+        # Inside a vector expression a scalar operand gets a trailing axis, so it broadcasts along the elements
+        # rather than against the batch axes.
+        if size is not None and node.size is None:
+            return f"{value}[..., None]"
+        return value
+
+    def call(self, node: ir.Call) -> str:
+        functions = self.target.functions
+        args = [self.operand(a, node.size) for a in node.args]
+        if node.func in ("min", "max") and len(args) == 1:
+            return functions[f"{node.func}/1"].format(*args)
+        if node.func in ("min", "max"):
+            result = args[0]
+            for arg in args[1:]:
+                result = functions[node.func].format(result, arg)
+            return result
+        return functions[node.func].format(*args)
+
+
+def _live(lines: list[str], tail: str) -> list[str]:
+    """Drop assignments nothing reads (a ¬ that a ∨ undid, say), scanning backwards from `tail`."""
+    needed = set(re.findall(r"[A-Za-z_]\w*", tail))
+    kept = []
+    for line in reversed(lines):
+        target, _, expression = line.partition(" = ")
+        if target in needed:
+            kept.append(line)
+            needed |= set(re.findall(r"[A-Za-z_]\w*", expression.split("  #")[0]))
+    return kept[::-1]
+
+
+def _is_constant(node) -> bool:
+    return not any(isinstance(n, (ir.Signal, ir.SignalElement)) for n in ir.walk(node))
+
+
+# ---------------------------------------------------------------------------------------------- the module
+def generate(spec, target: Target, version: str = "") -> str:
+    n = len(spec.leaves)
+    source = "\n".join("    " + line if line.strip() else "" for line in spec.source.rstrip("\n").split("\n"))
+    parts = [
+        HEADER.format(name=spec.name, filename=spec.filename, target=target.name, version=version, n=n,
+                      library=target.library, source=source),
+        target.runtime_source().rstrip("\n"),
+        "",
+        "",
+        "# " + "-" * 94 + " the spec",
+        f"LEAVES = {tuple(spec.leaves)!r}",
+        "",
+        "",
+    ]
+    parts += _formula_function(spec, target, "utility", [spec.utility], "The utility of fulfillments F: (..., n) -> (...).")
+    parts += ["", ""]
+    lets = list(spec.lets.values())
+    parts += _formula_function(spec, target, "nodes", lets + [spec.utility],
+                               "Every let and the utility of fulfillments F, by name.",
+                               names=[let.name for let in lets] + ["utility"])
+    parts += ["", ""]
+    parts += _fulfillments_function(spec, target)
+    return "\n".join(parts) + "\n"
+
+
+def _formula_function(spec, target: Target, name: str, roots: list, doc: str, names: list[str] | None = None):
+    n = len(spec.leaves)
+    emitter = _Formulas(spec)
+    results = [emitter.value(root) for root in roots]
+    results = [emitter.array(r) for r in results]
+    used = sorted({int(v[1:]) for v in emitter.values.values() if isinstance(v, str) and v[:1] == "x"})
+    body = [f"F = _leaves(F, {n})"]
+    if used:
+        leaves = [f"x{i}" if i in used else "_" for i in range(n)]
+        body.append(f"{', '.join(leaves)}{',' if n == 1 else ''} = {target.split.format('F')}")
+    if names is None:
+        ret = f"return {results[0]}"
+    else:
+        ret = "return {" + ", ".join(f"{k!r}: {v}" for k, v in zip(names, results)) + "}"
+    body += _live(emitter.lines, ret) + [ret]
+    return [f"def {name}(F):", f'    """{doc}"""'] + _indent(body)
+
+
+def _fulfillments_function(spec, target: Target) -> list[str]:
+    reals = _Reals(target, spec.signals)
+    blocks = []
+    for info in spec.fulfillments.values():
+        width = 1 if info.size is None else info.size
+        if info.definition is None:
+            blocks.append(f"_given(signals, {info.name!r}, {info.size!r})")
+            continue
+        value = reals.expression(info.definition)
+        value = _literal(value) if isinstance(value, float) else value
+        computed = f"_computed({value})"
+        if info.definition.size is None:
+            blocks.append(f"_column({computed}, {width})")
+        else:
+            blocks.append(computed)
+    body = reals.lines + [f"v{i} = {block}  # {name}" for i, (block, name) in enumerate(zip(blocks, spec.fulfillments))]
+    body.append("return _join([" + ", ".join(f"v{i}" for i in range(len(blocks))) + "])" if blocks
+                else "raise ValueError('this spec has no fulfillments')")
+    if target.signals_context:
+        body = [f"with {target.signals_context}:"] + _indent(body)
+    return ["def fulfillments(signals):",
+            '    """Fulfillments from signals (a mapping of name -> array), (..., n) in LEAVES order."""'] + _indent(body)
