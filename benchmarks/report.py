@@ -1,0 +1,276 @@
+"""Turn whatever sweep results exist into docs/benchmarks.md and the plots in benchmarks/results/.
+
+    .venv/bin/python benchmarks/report.py            # reads benchmarks/results/runs/*.json
+
+Steps-to-threshold of a run is the env step of its first evaluation whose mean return (10 deterministic
+episodes) is >= the threshold. A finished run that never gets there is a FAILURE: it stays in the seed count and
+in the median, as +inf (a median that lands on a failure prints as "> budget"), and lowers the success rate — it is
+never dropped. Runs still in progress are left out of the table (they have not failed yet) and listed apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS_DIR = ROOT / "benchmarks" / "results" / "runs"
+PLOTS_DIR = ROOT / "benchmarks" / "results"
+DOC = ROOT / "docs" / "benchmarks.md"
+
+ENV_ORDER = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5")
+ALGO_ORDER = ("bpg", "sac", "tqc", "crossq", "ddpg")
+ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddpg": "DDPG"}
+# The issue's thresholds; the first of each env is the headline one (used by the violin plot).
+THRESHOLDS = {
+    "Pendulum-v1": (-170.0, -200.0),
+    "LunarLanderContinuous-v3": (200.0,),
+    "Hopper-v5": (2000.0,),
+    "Reacher-v5": (-3.75,),
+}
+# Median steps to threshold as the paper reports them (its envs were the -v2/-v4 versions of these tasks).
+PAPER = {
+    ("LunarLanderContinuous-v3", "bpg"): 20_000, ("LunarLanderContinuous-v3", "crossq"): 36_000,
+    ("LunarLanderContinuous-v3", "ddpg"): 128_000,
+    ("Hopper-v5", "bpg"): 27_400, ("Hopper-v5", "crossq"): 66_600, ("Hopper-v5", "ddpg"): 154_400,
+}
+
+
+# ------------------------------------------------------------------------------------------ the logic (tested)
+def steps_to_threshold(evals: list[dict], threshold: float) -> int | None:
+    """Step of the first evaluation with mean >= threshold, or None if there is none."""
+    for row in sorted(evals, key=lambda r: r["step"]):
+        if row["mean"] >= threshold:
+            return int(row["step"])
+    return None
+
+
+@dataclass(frozen=True)
+class Summary:
+    env: str
+    algo: str
+    threshold: float
+    n: int  # finished runs (seeds)
+    successes: int
+    median: float  # over all n runs with failures as +inf; inf when the median is a failure; nan when n == 0
+    median_of_successes: float  # nan when no run succeeded
+    budget: int  # smallest budget among the runs: "failure" means "not within this many steps"
+    steps: tuple[int | None, ...]  # per run, in seed order (None: failed)
+    seeds: tuple[int, ...]
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.n if self.n else float("nan")
+
+
+def median_with_failures(values: list[int | None]) -> float:
+    """Median where a failure (None) counts as +inf: a failure is slower than any success, not missing data."""
+    if not values:
+        return float("nan")
+    return float(statistics.median([math.inf if v is None else float(v) for v in values]))
+
+
+def summarize(runs: list[dict], env: str, algo: str, threshold: float) -> Summary:
+    done = sorted((r for r in runs if r["env"] == env and r["algo"] == algo and r.get("status") == "done"),
+                  key=lambda r: r["seed"])
+    steps = [steps_to_threshold(r["evals"], threshold) for r in done]
+    ok = [s for s in steps if s is not None]
+    return Summary(env, algo, threshold, len(done), len(ok), median_with_failures(steps),
+                   float(statistics.median(ok)) if ok else float("nan"),
+                   min((int(r["steps"]) for r in done), default=0), tuple(steps), tuple(r["seed"] for r in done))
+
+
+def learning_curve(runs: list[dict]) -> tuple[list[int], list[float], list[float], int]:
+    """Mean and std over runs of the eval return at each step all of them have reached."""
+    if not runs:
+        return [], [], [], 0
+    per_run = [{int(e["step"]): float(e["mean"]) for e in r["evals"]} for r in runs]
+    common = sorted(set.intersection(*(set(p) for p in per_run)))
+    means = [statistics.fmean(p[s] for p in per_run) for s in common]
+    stds = [statistics.pstdev([p[s] for p in per_run]) if len(per_run) > 1 else 0.0 for s in common]
+    return common, means, stds, len(per_run)
+
+
+def load_runs(runs_dir: Path) -> list[dict]:
+    runs = []
+    for path in sorted(Path(runs_dir).glob("*.json")):
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError:
+            continue
+        if {"env", "algo", "seed", "evals"} <= set(data):
+            runs.append(data)
+    return runs
+
+
+def format_steps(value: float, budget: int) -> str:
+    if math.isnan(value):
+        return "–"
+    if math.isinf(value):
+        return f"> {budget / 1000:g}k"
+    return f"{value / 1000:.1f}k"
+
+
+# ------------------------------------------------------------------------------------------ plots
+def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"bpg": "tab:red", "sac": "tab:blue", "tqc": "tab:green", "crossq": "tab:purple", "ddpg": "tab:orange"}
+    fig, axes = plt.subplots(2, len(envs), figsize=(4.2 * len(envs), 7.0), squeeze=False)
+    for col, env in enumerate(envs):
+        threshold = THRESHOLDS[env][0]
+        algos = [a for a in ALGO_ORDER if any(r["env"] == env and r["algo"] == a for r in runs)]
+        # Top: steps to threshold per seed; failures above the red line, as in the paper's Fig. 1.
+        ax = axes[0][col]
+        budget = max((int(r["steps"]) for r in runs if r["env"] == env), default=1000)
+        fail_y = budget * 1.08
+        for i, algo in enumerate(algos):
+            s = summarize(runs, env, algo, threshold)
+            ok = [v for v in s.steps if v is not None]
+            if len(ok) >= 2:
+                parts = ax.violinplot([ok], positions=[i], widths=0.8, showmedians=True)
+                for body in parts["bodies"]:
+                    body.set_facecolor(colors[algo])
+                    body.set_alpha(0.35)
+            ax.scatter([i] * len(ok), ok, color=colors[algo], s=14, zorder=3)
+            fails = s.n - s.successes
+            if fails:
+                ax.scatter([i] * fails, [fail_y] * fails, color=colors[algo], marker="x", s=24, zorder=3)
+                ax.annotate(f"{fails} fail", (i, fail_y), textcoords="offset points", xytext=(0, 6),
+                            ha="center", fontsize=7)
+        ax.axhline(budget * 1.03, color="red", lw=1)
+        ax.set_xticks(range(len(algos)), [ALGO_LABEL[a] for a in algos])
+        ax.set_ylim(0, budget * 1.18)
+        ax.set_title(f"{env}: steps to {threshold:g}", fontsize=9)
+        ax.set_ylabel("env steps")
+        # Bottom: learning curves, mean ± std over seeds.
+        ax = axes[1][col]
+        for algo in algos:
+            group = [r for r in runs if r["env"] == env and r["algo"] == algo and r["evals"]]
+            steps, mean, std, n = learning_curve(group)
+            if not steps:
+                continue
+            ax.plot(steps, mean, color=colors[algo], lw=1.3, label=f"{ALGO_LABEL[algo]} (n={n})")
+            ax.fill_between(steps, [m - d for m, d in zip(mean, std)], [m + d for m, d in zip(mean, std)],
+                            color=colors[algo], alpha=0.15)
+        for t in THRESHOLDS[env]:
+            ax.axhline(t, color="k", ls="--", lw=0.8)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("eval return (10 episodes)")
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "sample_efficiency.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+# ------------------------------------------------------------------------------------------ markdown
+def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = DOC) -> str:
+    lines = [
+        "# Sample-efficiency benchmark",
+        "",
+        "<!-- generated by benchmarks/report.py from benchmarks/results/runs/*.json; edit the script, not this file -->",
+        "",
+        "BPG (`fplc.runtime`, trained on the env's spec in `specs/`) against stable-baselines3 SAC and DDPG and "
+        "sb3-contrib TQC and CrossQ with rl-baselines3-zoo hyperparameters (the table and its caveats are in "
+        "`benchmarks/sample_efficiency.py`). Every run is evaluated every 1,000 env steps on 10 deterministic "
+        "episodes with fixed seeds, scored by the env's **original** return — BPG included. Steps to threshold "
+        "is the first evaluation whose mean return reaches the threshold. A run that never reaches it within its "
+        "budget is a failure: it counts in `seeds`, lowers `success`, and enters the median as +∞ (`> 20k` means "
+        "the median run did not reach it within 20k steps). One torch thread per run, 2 runs at a time, on a "
+        "shared 2-core CPU machine.",
+        "",
+        "Reproduce: `.venv/bin/python benchmarks/sample_efficiency.py --envs <env> --algos bpg,sac,tqc,crossq,ddpg "
+        "--seeds 0-4 --steps <N> --jobs 2`, then `.venv/bin/python benchmarks/report.py`.",
+        "",
+    ]
+    for path in plots:
+        rel = os.path.relpath(path, Path(doc).parent)
+        lines += [f"![steps to threshold (top) and learning curves (bottom)]({rel})", ""]
+    lines += ["## Median steps to threshold", "",
+              "| env | threshold | algorithm | median steps | success | seeds | budget | median of successes "
+              "| paper |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for env in envs:
+        for threshold in THRESHOLDS[env]:
+            summaries = [summarize(runs, env, a, threshold) for a in ALGO_ORDER]
+            summaries = [s for s in summaries if s.n]
+            finite = [s.median for s in summaries if not math.isnan(s.median) and not math.isinf(s.median)]
+            best = min(finite) if finite else None
+            for s in summaries:
+                med = format_steps(s.median, s.budget)
+                if best is not None and s.median == best:
+                    med = f"**{med}**"
+                paper = PAPER.get((env, s.algo))
+                lines.append(
+                    f"| {env} | {threshold:g} | {ALGO_LABEL[s.algo]} | {med} | {s.successes}/{s.n} "
+                    f"({100 * s.success_rate:.0f}%) | {s.n} | {s.budget / 1000:g}k "
+                    f"| {format_steps(s.median_of_successes, s.budget)} "
+                    f"| {'' if paper is None else f'{paper / 1000:g}k'} |")
+    lines += ["", "## Per run", "",
+              "Steps to the headline threshold per seed (`fail`: not reached within the budget), final evaluation "
+              "(mean of the last evaluation) and training throughput (env steps per second of training time, "
+              "evaluation excluded; the machine is shared, so these vary with its load).", "",
+              "| env | algorithm | seed | steps to threshold | final return | budget | train steps/s |",
+              "|---|---|---|---|---|---|---|"]
+    for env in envs:
+        threshold = THRESHOLDS[env][0]
+        for algo in ALGO_ORDER:
+            group = sorted((r for r in runs if r["env"] == env and r["algo"] == algo and r.get("status") == "done"),
+                           key=lambda r: r["seed"])
+            for r in group:
+                s = steps_to_threshold(r["evals"], threshold)
+                final = r["evals"][-1]["mean"] if r["evals"] else float("nan")
+                rate = r["steps"] / r["train_s"] if r.get("train_s") else float("nan")
+                lines.append(f"| {env} | {ALGO_LABEL[algo]} | {r['seed']} | {'fail' if s is None else s} "
+                             f"| {final:.1f} | {r['steps']} | {rate:.0f} |")
+    unfinished = [r for r in runs if r.get("status") != "done"]
+    if unfinished:
+        lines += ["", "## Not finished (left out of the tables above)", ""]
+        for r in sorted(unfinished, key=lambda r: (r["env"], r["algo"], r["seed"])):
+            last = r["evals"][-1]["step"] if r["evals"] else 0
+            lines.append(f"- {r['env']} {ALGO_LABEL.get(r['algo'], r['algo'])} seed {r['seed']}: "
+                         f"{last} of {r['steps']} steps evaluated")
+    lines += ["", "## Coverage", "",
+              "Finished seeds per (env, algorithm); the issue asks for 5 BPG seeds everywhere, all five algorithms "
+              "× 5 seeds on Pendulum, and at least 2 seeds per baseline elsewhere. CrossQ runs at ≈15 env steps/s "
+              "on this CPU, so it gets fewer seeds.", "",
+              "| env | " + " | ".join(ALGO_LABEL[a] for a in ALGO_ORDER) + " |",
+              "|---|" + "---|" * len(ALGO_ORDER)]
+    for env in envs:
+        counts = defaultdict(int)
+        for r in runs:
+            if r["env"] == env and r.get("status") == "done":
+                counts[r["algo"]] += 1
+        lines.append(f"| {env} | " + " | ".join(str(counts[a]) for a in ALGO_ORDER) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs-dir", default=str(RUNS_DIR))
+    parser.add_argument("--plots-dir", default=str(PLOTS_DIR))
+    parser.add_argument("--doc", default=str(DOC))
+    args = parser.parse_args(argv)
+    runs = load_runs(Path(args.runs_dir))
+    envs = [e for e in ENV_ORDER if any(r["env"] == e for r in runs)]
+    plots = plot(runs, envs, Path(args.plots_dir)) if envs else []
+    Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.doc).write_text(markdown(runs, envs, plots, Path(args.doc)), encoding="utf-8")
+    print(f"{len(runs)} runs -> {args.doc}" + "".join(f", {p}" for p in plots))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,544 @@
+"""Sample-efficiency sweep: BPG against SB3 SAC and DDPG, sb3-contrib TQC and CrossQ, on the paper's envs.
+
+    .venv/bin/python benchmarks/sample_efficiency.py --envs Pendulum-v1 --algos bpg,sac,tqc,crossq,ddpg \
+        --seeds 0-4 --steps 20000 --jobs 2
+
+Every (env, algo, seed) run is one child process with one torch thread. It evaluates every `--eval-every` env
+steps (default 1,000): `--eval-episodes` (10) deterministic episodes on a plain `gymnasium.make(env)` with fixed
+seeds, scored by the env's ORIGINAL scalar return. BPG trains on its spec's fulfillments but is judged on that same
+return, exactly like the baselines; every algorithm goes through the same evaluator.
+
+Each run writes `benchmarks/results/runs/<env>__<algo>__s<seed>.json` after every evaluation (atomically), so a
+sweep can be killed at any time: run the same command again and finished runs are skipped, runs another live
+process is working on are left alone, and interrupted runs restart from step 0 (models are not checkpointed —
+runs are short, and a restart keeps every curve the product of one uninterrupted process).
+
+`benchmarks/report.py` turns whatever JSONs exist into the tables and plots of docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS_DIR = ROOT / "benchmarks" / "results" / "runs"
+
+ENVS = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5")
+ALGOS = ("bpg", "sac", "tqc", "crossq", "ddpg")
+# The issue's budgets (env steps per run) when --steps is not given.
+DEFAULT_STEPS = {"Pendulum-v1": 20_000, "LunarLanderContinuous-v3": 60_000, "Hopper-v5": 60_000, "Reacher-v5": 30_000}
+
+# BPG's spec per env: the first path that exists (the runtime's specs land in specs/ as they are written).
+BPG_SPECS = {
+    "Pendulum-v1": ("specs/pendulum.fpl",),
+    "LunarLanderContinuous-v3": ("specs/lunar_lander.fpl", "specs/lunarlander.fpl", "specs/lander.fpl"),
+    "Hopper-v5": ("specs/hopper.fpl",),
+    "Reacher-v5": ("specs/reacher.fpl",),
+}
+
+# ------------------------------------------------------------------------------------------ baseline hyperparameters
+# Source: rl-baselines3-zoo, hyperparams/{sac,tqc,ddpg,crossq}.yml (DLR-RM/rl-baselines3-zoo, master, 2024-2025).
+# Copied per env; anything not listed is the SB3 / sb3-contrib 2.9 default. Notes:
+# * the zoo has entries for Pendulum-v1 and LunarLanderContinuous (v2/v3) and the "mujoco-defaults" anchor of
+#   HalfCheetah/Hopper/Walker (v3/v4); Hopper-v5 uses that anchor unchanged. The zoo has no Reacher entry for these
+#   algorithms: Reacher-v5 gets the same MuJoCo defaults, which is our choice, not the zoo's.
+# * ("lin", lr0, zoo_n_timesteps) is the zoo's `lin_<lr0>`: a linear decay to 0 over the zoo's own training length
+#   (5e5 steps for the lander). We reproduce that schedule over our shorter budget rather than decaying to 0 at
+#   our last step, so the first N steps see the learning rates a zoo run would.
+# * DDPG's older zoo entries use train_freq=[1, "episode"], gradient_steps=-1 (as many updates as env steps, in a
+#   burst per episode); the current ones use train_freq=1, gradient_steps=1: the same update count, used here.
+# * ddpg `noise_std` is the std of NormalActionNoise in SB3's [-1, 1] action scale.
+_MUJOCO = {
+    "sac": dict(learning_starts=10_000),
+    "tqc": dict(learning_starts=10_000),
+    "ddpg": dict(learning_starts=10_000, noise_std=0.1, train_freq=1, gradient_steps=1, learning_rate=1e-3,
+                 batch_size=256, policy_kwargs=dict(net_arch=[400, 300])),
+    "crossq": dict(buffer_size=1_000_000, learning_rate=1e-3, learning_starts=5_000, policy_delay=3,
+                   policy_kwargs=dict(net_arch=dict(pi=[256, 256], qf=[2048, 2048]))),
+}
+_LANDER_SAC = dict(batch_size=256, learning_rate=("lin", 7.3e-4, 500_000), buffer_size=1_000_000, ent_coef="auto",
+                   gamma=0.99, tau=0.01, train_freq=1, gradient_steps=1, learning_starts=10_000,
+                   policy_kwargs=dict(net_arch=[400, 300]))
+_DDPG_CLASSIC = dict(gamma=0.98, buffer_size=200_000, learning_starts=10_000, noise_std=0.1, train_freq=1,
+                     gradient_steps=1, learning_rate=1e-3, policy_kwargs=dict(net_arch=[400, 300]))
+HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    "sac": {
+        "Pendulum-v1": dict(learning_rate=1e-3),
+        "LunarLanderContinuous-v3": _LANDER_SAC,
+        "Hopper-v5": _MUJOCO["sac"],
+        "Reacher-v5": _MUJOCO["sac"],
+    },
+    "tqc": {
+        "Pendulum-v1": dict(learning_rate=1e-3),
+        "LunarLanderContinuous-v3": _LANDER_SAC,
+        "Hopper-v5": _MUJOCO["tqc"],
+        "Reacher-v5": _MUJOCO["tqc"],
+    },
+    "ddpg": {
+        "Pendulum-v1": _DDPG_CLASSIC,
+        "LunarLanderContinuous-v3": _DDPG_CLASSIC,
+        "Hopper-v5": _MUJOCO["ddpg"],
+        "Reacher-v5": _MUJOCO["ddpg"],
+    },
+    "crossq": {
+        "Pendulum-v1": dict(policy_delay=2, policy_kwargs=dict(net_arch=[256, 256])),
+        "LunarLanderContinuous-v3": dict(buffer_size=1_000_000, learning_starts=10_000),
+        "Hopper-v5": _MUJOCO["crossq"],
+        "Reacher-v5": _MUJOCO["crossq"],
+    },
+}
+
+
+# ------------------------------------------------------------------------------------------ run files
+@dataclass(frozen=True)
+class RunKey:
+    env: str
+    algo: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.env}__{self.algo}__s{self.seed}"
+
+
+def run_path(runs_dir: Path, key: RunKey) -> Path:
+    return Path(runs_dir) / f"{key.name}.json"
+
+
+def read_run(path: Path) -> dict | None:
+    """The run's JSON, or None when missing or unreadable (a half-written file is never left: writes are atomic)."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def write_run(path: Path, data: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def run_state(data: dict | None, steps: int, host: str | None = None) -> str:
+    """What a sweep asking for `steps` should do with a run whose JSON is `data`.
+
+    "done": finished with at least that budget (skip); "busy": a live process on this host is writing it (skip);
+    "todo": missing, interrupted, failed, or finished with a smaller budget (start it from step 0).
+    """
+    if data is None:
+        return "todo"
+    if data.get("status") == "done" and int(data.get("steps", 0)) >= steps:
+        return "done"
+    if data.get("status") == "running":
+        host = socket.gethostname() if host is None else host
+        if data.get("host") == host and _pid_alive(int(data.get("pid", -1))):
+            return "busy"
+    return "todo"
+
+
+def plan(runs_dir: Path, envs, algos, seeds, steps_for: Callable[[str], int]) -> list[tuple[RunKey, str]]:
+    """Every requested run and its state, ordered seed-major so that an interrupted sweep has covered every
+    algorithm with its first seeds before any algorithm gets its later ones."""
+    out = []
+    for env in envs:
+        for seed in seeds:
+            for algo in algos:
+                key = RunKey(env, algo, seed)
+                out.append((key, run_state(read_run(run_path(runs_dir, key)), steps_for(env))))
+    return out
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-4' -> [0..4]; '0,3,7' and '0-1,5' work too."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            lo, hi = part.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        else:
+            seeds.append(int(part))
+    return sorted(dict.fromkeys(seeds))
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+def eval_seeds(seed: int, episodes: int) -> list[int]:
+    # Disjoint from every training seed and the same for every algorithm of a given run seed.
+    return [1_000_000 + 1000 * seed + i for i in range(episodes)]
+
+
+def evaluate(policy: Callable, env_id: str, seeds: list[int]) -> list[float]:
+    """Undiscounted env return of deterministic `policy` (obs batch -> env-action batch), one episode per seed.
+
+    The episodes are stepped side by side so that the policy runs on a batch: evaluation costs little next to
+    training even for 1000-step MuJoCo episodes."""
+    import gymnasium as gym
+    import numpy as np
+
+    envs = [gym.make(env_id) for _ in seeds]
+    try:
+        obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds)]
+        returns = [0.0] * len(envs)
+        live = list(range(len(envs)))
+        while live:
+            actions = np.asarray(policy(np.stack([obs[i] for i in live])))
+            still = []
+            for i, action in zip(live, actions):
+                env = envs[i]
+                action = np.clip(action, env.action_space.low, env.action_space.high).astype(env.action_space.dtype)
+                obs[i], reward, terminated, truncated, _ = env.step(action)
+                returns[i] += float(reward)
+                if not (terminated or truncated):
+                    still.append(i)
+            live = still
+        return returns
+    finally:
+        for env in envs:
+            env.close()
+
+
+# ------------------------------------------------------------------------------------------ one run (child process)
+class Recorder:
+    """Collects the evaluations of one run and rewrites its JSON after each."""
+
+    def __init__(self, path: Path, key: RunKey, steps: int, eval_every: int, eval_episodes: int, config: dict,
+                 report: Callable[[dict], None] | None = None):
+        self.path, self.key, self.report = path, key, report
+        self.eval_every, self.seeds = eval_every, eval_seeds(key.seed, eval_episodes)
+        self.started = time.time()
+        self.data = {
+            "env": key.env, "algo": key.algo, "seed": key.seed, "steps": steps,
+            "eval_every": eval_every, "eval_episodes": eval_episodes, "eval_seeds": self.seeds,
+            "status": "running", "host": socket.gethostname(), "pid": os.getpid(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "wall_s": 0.0, "train_s": 0.0,
+            "config": config, "versions": _versions(), "evals": [],
+        }
+        self.eval_s = 0.0
+        write_run(path, self.data)
+
+    def evaluate(self, step: int, policy: Callable) -> dict:
+        t0 = time.time()
+        returns = evaluate(policy, self.key.env, self.seeds)
+        self.eval_s += time.time() - t0
+        import numpy as np
+
+        row = {"step": step, "mean": float(np.mean(returns)), "std": float(np.std(returns)),
+               "returns": [round(r, 3) for r in returns]}
+        self.data["evals"].append(row)
+        self.data["wall_s"] = round(time.time() - self.started, 1)
+        self.data["train_s"] = round(self.data["wall_s"] - self.eval_s, 1)
+        write_run(self.path, self.data)
+        if self.report is not None:
+            self.report({"key": self.key.name, "step": step, "mean": row["mean"]})
+        return row
+
+    def finish(self) -> None:
+        self.data["status"] = "done"
+        self.data["wall_s"] = round(time.time() - self.started, 1)
+        self.data["train_s"] = round(self.data["wall_s"] - self.eval_s, 1)
+        write_run(self.path, self.data)
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("torch", "gymnasium", "stable-baselines3", "sb3-contrib", "mujoco", "fplc"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def sb3_model(algo: str, env_id: str, seed: int, steps: int):
+    """The baseline model with the table's hyperparameters; returns (model, the hyperparameters as recorded)."""
+    import gymnasium as gym
+    import numpy as np
+
+    params = dict(HYPERPARAMS[algo][env_id])
+    recorded = _jsonable(params)
+    lr = params.get("learning_rate")
+    if isinstance(lr, tuple) and lr[0] == "lin":
+        _, lr0, zoo_steps = lr
+        # SB3 passes progress_remaining = 1 - t/steps; the zoo's schedule is lr0 * (1 - t/zoo_steps).
+        params["learning_rate"] = lambda remaining: lr0 * (1.0 - (1.0 - remaining) * steps / zoo_steps)
+    env = gym.make(env_id)
+    if algo == "ddpg":
+        from stable_baselines3 import DDPG
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        n = env.action_space.shape[0]
+        std = params.pop("noise_std")
+        params["action_noise"] = NormalActionNoise(mean=np.zeros(n), sigma=std * np.ones(n))
+        cls = DDPG
+    elif algo == "sac":
+        from stable_baselines3 import SAC as cls
+    elif algo == "tqc":
+        from sb3_contrib import TQC as cls
+    elif algo == "crossq":
+        from sb3_contrib import CrossQ as cls
+    else:
+        raise ValueError(algo)
+    model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **params)
+    return model, recorded
+
+
+def train_sb3(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[int], None]) -> None:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    model, _ = sb3_model(key.algo, key.env, key.seed, steps)
+
+    def policy(obs):
+        action, _ = model.predict(obs, deterministic=True)
+        return action
+
+    every = recorder.eval_every
+
+    class Hook(BaseCallback):
+        def _on_step(self) -> bool:
+            n = self.num_timesteps
+            if n % every == 0 or n == steps:
+                recorder.evaluate(n, policy)
+            if n % 100 == 0:
+                progress(n)
+            return True
+
+    model.learn(total_timesteps=steps, callback=Hook(), progress_bar=False)
+
+
+def bpg_spec(env_id: str) -> Path | None:
+    for candidate in BPG_SPECS.get(env_id, ()):
+        if (ROOT / candidate).exists():
+            return ROOT / candidate
+    return None
+
+
+def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[int], None]) -> None:
+    """BPG through the runtime's public trainer, stepped here so that it is evaluated by the shared evaluator.
+
+    The runtime evaluates on its own schedule inside `Trainer.run`; we need an evaluation at exact step counts
+    through the same code as the baselines, so we drive `Trainer.collect` (one env step + its updates) ourselves."""
+    import tempfile
+
+    import numpy as np
+    import torch
+
+    import fplc
+    from fplc.runtime import train as bpg_train
+
+    spec_path = bpg_spec(key.env)
+    spec = fplc.load(str(spec_path))
+    out = tempfile.mkdtemp(prefix="fplc-bench-")
+    options = bpg_train.RunOptions(spec_path=str(spec_path), env_id=key.env, steps=steps, seed=key.seed,
+                                   out=out, eval_every=0, threads=1)
+    trainer = bpg_train.start(options, spec)
+    recorder.data["config"] = {"spec": str(spec_path.relative_to(ROOT)), "spec_source": spec.source,
+                               "bpg": _jsonable(vars(trainer.config)), "overrides": options.overrides_path}
+    actor = trainer.agent.actor
+
+    @torch.no_grad()
+    def policy(obs):
+        x = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
+        return actor.to_env(actor(x)).numpy()
+
+    every = recorder.eval_every
+    try:
+        while trainer.step < steps:
+            trainer.collect()
+            n = trainer.step
+            if n % every == 0 or n == steps:
+                recorder.evaluate(n, policy)
+            if n % 100 == 0:
+                progress(n)
+    finally:
+        trainer.env.close()
+        trainer.eval_env.close()
+
+
+def run_one(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episodes: int, queue=None) -> None:
+    """Entry point of a child process: one run, start to finish."""
+    import torch
+
+    torch.set_num_threads(1)
+
+    def report(message: dict) -> None:
+        if queue is not None:
+            queue.put(message)
+
+    if key.algo == "bpg":
+        config: dict = {}
+        trainer = train_bpg
+    else:
+        config = _jsonable(HYPERPARAMS[key.algo][key.env])
+        trainer = train_sb3
+    recorder = Recorder(run_path(Path(runs_dir), key), key, steps, eval_every, eval_episodes, config, report)
+    trainer(key, steps, recorder, lambda n: report({"key": key.name, "step": n}))
+    recorder.finish()
+    report({"key": key.name, "done": True, "wall_s": recorder.data["wall_s"]})
+
+
+def _child(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episodes: int, queue) -> None:
+    try:
+        run_one(key, steps, runs_dir, eval_every, eval_episodes, queue)
+    except BaseException as error:  # the parent shows it; the JSON stays "running" with a dead pid -> rerun
+        import traceback
+
+        queue.put({"key": key.name, "error": f"{type(error).__name__}: {error}",
+                   "trace": traceback.format_exc()})
+        raise SystemExit(1)
+
+
+# ------------------------------------------------------------------------------------------ the sweep (parent)
+def sweep(todo: list[RunKey], steps_for: Callable[[str], int], runs_dir: Path, jobs: int, eval_every: int,
+          eval_episodes: int) -> int:
+    import multiprocessing as mp
+    import queue as queue_mod
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    # Threads are fixed before any child imports torch: two default-threaded runs on 2 cores are ~12x slower.
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = "1"
+    ctx = mp.get_context("spawn")
+    messages = ctx.Queue()
+    console = Console(stderr=True)
+    log_lines = not console.is_terminal  # under nohup: one line per evaluation instead of a live display
+    pending = list(todo)
+    running: dict[str, tuple[Any, Any]] = {}
+    failures = 0
+    errored: set[str] = set()
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[info]}"), TimeElapsedColumn())
+    with Progress(*columns, console=console, disable=log_lines, refresh_per_second=2) as progress:
+        overall = progress.add_task("all runs", total=len(todo), info="")
+        while pending or running:
+            while pending and len(running) < jobs:
+                key = pending.pop(0)
+                steps = steps_for(key.env)
+                proc = ctx.Process(target=_child, args=(key, steps, str(runs_dir), eval_every, eval_episodes,
+                                                        messages), name=key.name)
+                proc.start()
+                task = progress.add_task(key.name, total=steps, info="")
+                running[key.name] = (proc, task)
+                if log_lines:
+                    console.print(f"{time.strftime('%H:%M:%S')} start {key.name} ({steps} steps, pid {proc.pid})")
+            try:
+                message = messages.get(timeout=1.0)
+            except queue_mod.Empty:
+                message = None
+            if message is not None and message["key"] in running:
+                name = message["key"]
+                _, task = running[name]
+                if "error" in message:
+                    failures += 1
+                    errored.add(name)
+                    console.print(f"[red]{name} failed: {message['error']}[/red]\n{message['trace']}")
+                elif "mean" in message:
+                    progress.update(task, completed=message["step"], info=f"eval {message['mean']:.1f}")
+                    if log_lines:
+                        console.print(f"{time.strftime('%H:%M:%S')} {name} step {message['step']} "
+                                      f"return {message['mean']:.1f}")
+                elif "done" in message and log_lines:
+                    console.print(f"{time.strftime('%H:%M:%S')} done {name} in {message['wall_s']:.0f}s")
+                elif "step" in message:
+                    progress.update(task, completed=message["step"])
+            for name, (proc, task) in list(running.items()):
+                if not proc.is_alive():
+                    proc.join()
+                    if proc.exitcode != 0 and name not in errored:
+                        failures += 1  # died without a word: killed, out of memory
+                        console.print(f"[red]{name} exited with code {proc.exitcode}[/red]")
+                    progress.remove_task(task)
+                    progress.advance(overall)
+                    del running[name]
+    return failures
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", default="Pendulum-v1", help=f"comma-separated, from {', '.join(ENVS)}")
+    parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated, from {', '.join(ALGOS)}")
+    parser.add_argument("--seeds", default="0-4", help="e.g. 0-4, or 0,2,5")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="env steps per run (default per env: " +
+                             ", ".join(f"{k} {v}" for k, v in DEFAULT_STEPS.items()) + ")")
+    parser.add_argument("--jobs", type=int, default=2, help="runs in parallel, one core each")
+    parser.add_argument("--eval-every", type=int, default=1000)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--runs-dir", default=str(RUNS_DIR))
+    parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    args = parser.parse_args(argv)
+
+    envs = [e.strip() for e in args.envs.split(",") if e.strip()]
+    algos = [a.strip().lower() for a in args.algos.split(",") if a.strip()]
+    problems = [f"unknown env {e!r} (known: {', '.join(ENVS)})" for e in envs if e not in ENVS]
+    problems += [f"unknown algorithm {a!r} (known: {', '.join(ALGOS)})" for a in algos if a not in ALGOS]
+    if "bpg" in algos:
+        problems += [f"no BPG spec for {e}: looked for {', '.join(BPG_SPECS[e])}" for e in envs
+                     if e in ENVS and bpg_spec(e) is None]
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError:
+        problems.append(f"cannot read --seeds {args.seeds!r}: use e.g. 0-4 or 0,2,5")
+        seeds = []
+    if problems:
+        for p in problems:
+            print(f"error: {p}", file=sys.stderr)
+        return 2
+
+    def steps_for(env: str) -> int:
+        return args.steps if args.steps is not None else DEFAULT_STEPS[env]
+
+    runs_dir = Path(args.runs_dir)
+    states = plan(runs_dir, envs, algos, seeds, steps_for)
+    todo = [key for key, state in states if state == "todo"]
+    counts = {s: sum(1 for _, st in states if st == s) for s in ("done", "busy", "todo")}
+    print(f"{len(states)} runs: {counts['done']} done, {counts['busy']} running elsewhere, {counts['todo']} to run",
+          file=sys.stderr)
+    if args.dry_run:
+        for key, state in states:
+            print(f"{state:5} {key.name} ({steps_for(key.env)} steps)")
+        return 0
+    if not todo:
+        return 0
+    failures = sweep(todo, steps_for, runs_dir, max(1, args.jobs), args.eval_every, args.eval_episodes)
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
