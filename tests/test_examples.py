@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -25,7 +26,8 @@ def load_example(name: str):
 
 def docstring_commands(name: str) -> list[str]:
     doc = load_example(name).__doc__
-    return [line.strip() for line in doc.splitlines() if line.strip().startswith(".venv/bin/python examples/")]
+    lines = [line.split(" #")[0].strip() for line in doc.splitlines()]  # drop the trailing comments
+    return [line for line in lines if line.startswith(".venv/bin/python examples/")]
 
 
 # ---------------------------------------------------------------------------------------------- toy competition
@@ -109,3 +111,16 @@ def test_toy_example_explains_a_bad_parameter(tmp_path):
                              "--p", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 2
     assert "p ≤ 0" in result.stderr and "Traceback" not in result.stderr
+
+
+# ---------------------------------------------------------------------------------------------- SB3 + FPL
+def test_sb3_example_runs_by_its_docstring_command(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    result = run_docstring_command("sb3_sac_with_fpl", tmp_path)
+    assert result.returncode == 0, result.stderr
+    lines = {line.split()[0]: line.split()[1:] for line in result.stdout.splitlines() if line.strip()}
+    for key in ("env_return", "utility_of_mean", "fulfillment/angle", "fulfillment/actuation"):
+        before, after = map(float, lines[key])
+        assert math.isfinite(before) and math.isfinite(after)
+    assert 0.0 <= float(lines["utility_of_mean"][1]) <= 1.0
+    assert (tmp_path / "sac_pendulum.zip").exists()
