@@ -1,0 +1,258 @@
+"""Balanced Policy Gradient (BPG): DDPG on a vector of fulfillment Q-values, composed by an FPL utility.
+
+Read top to bottom: the hyperparameters, the networks, acting with parameter noise, `update` (one gradient step
+of critic and actor on a batch) and `soft_update` (polyak targets). The loop that collects experience, evaluates
+and checkpoints is `fplc.runtime.train`.
+
+What the paper specifies, and where this file fills in what it leaves open (docs/training.md has the list):
+
+* Critic: ONE network with n outputs, FQ(s, a) ∈ [0, 1]^n, squashed by a **sigmoid**. FQ-values are bounded by
+  construction ((1 − γ)·Q of rewards in [0, 1]), so the head states that fact instead of relying on a clip: the
+  TD target built from it stays in [0, 1], and at initialisation every FQ is ≈ 0.5, away from the zero at which a
+  conjunction (p ≤ 0) of FQ-values is 0 and passes no gradient to the actor. A clipped linear head would start
+  half of its outputs below 0 and leave the actor without gradient on those samples. (`critic_head = "linear"`
+  selects the alternative; `--no-fpl` uses it, because env rewards are not fulfillments.)
+* TD target y = (1 − γ) r + γ (1 − terminated) FQ_targ(s′, π_targ(s′)); truncated steps bootstrap.
+* Losses: per objective the power mean p = 2 of |error| over the batch (the RMS), averaged over objectives, for
+  L_TD and for L_FV against the observed fulfillment values FV_obs (see `fplc.runtime.replay`);
+  critic loss = L_TD + α_FV · L_FV.
+* Actor: maximise the batch mean of u_FPL(clip(FQ(s, π(s)), 0, 1)) — u_FPL is the spec compiled for torch.
+  Actions are tanh-bounded in [-1, 1] (what the buffer and critic see) and scaled to the env's box for acting.
+* Exploration: performance-based parameter noise — each env step acts with actor weights + N(0, σ(1 − u_last)),
+  u_last the latest batch utility; the stored weights are never modified (no perturb-then-restore rounding).
+* Gradient-norm clipping on both networks; polyak-averaged targets after every update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+
+# ---------------------------------------------------------------------------------------------- hyperparameters
+@dataclass
+class BPGConfig:
+    """BPG's hyperparameters. Defaults are the authors'; per-env overrides live next to the spec
+    (`specs/<name>.train.toml`, table `[train]`)."""
+
+    gamma: float = 0.99  # discount factor γ
+    batch_size: int = 100  # transitions per gradient step
+    buffer_size: int = 100_000  # replay capacity (transitions)
+    learning_starts: int = 1000  # uniformly random actions before the first update
+    updates_per_step: int = 1  # gradient steps per env step once learning has started
+    actor_lr: float = 3e-3  # Adam learning rate of the actor
+    critic_lr: float = 3e-3  # Adam learning rate of the critic
+    polyak: float = 0.99  # fraction of the target networks kept at each update (1 − τ)
+    actor_hidden: tuple[int, ...] = (32, 32)  # actor hidden layers (ReLU)
+    critic_hidden: tuple[int, ...] = (400, 300)  # critic hidden layers (ReLU)
+    critic_head: str = "sigmoid"  # "sigmoid": FQ ∈ (0, 1) by construction; "linear": unbounded (no-fpl)
+    alpha_fv: float = 0.75  # weight α_FV of the observed-value loss L_FV
+    param_noise: float = 0.05  # σ: actor-weight noise std when utility is 0; scaled by (1 − u_last)
+    max_grad_norm: float = 1.0  # gradient-norm clip for actor and critic
+    eval_episodes: int = 10  # deterministic episodes per evaluation
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "BPGConfig":
+        """Build from a `[train]` table; unknown keys are an error that lists the known ones."""
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(f"unknown hyperparameter(s) {', '.join(unknown)}; known: {', '.join(known)}")
+        converted = {}
+        for name, value in values.items():
+            default = getattr(cls, name, None)
+            if isinstance(default, tuple):
+                value = tuple(int(v) for v in value)
+            elif isinstance(default, bool):
+                value = bool(value)
+            elif isinstance(default, int):
+                if isinstance(value, float) and not value.is_integer():
+                    raise ValueError(f"{name} must be an integer, got {value}")
+                value = int(value)
+            elif isinstance(default, float):
+                value = float(value)
+            converted[name] = value
+        config = cls(**converted)
+        if config.critic_head not in ("sigmoid", "linear"):
+            raise ValueError(f"critic_head must be 'sigmoid' or 'linear', got {config.critic_head!r}")
+        if not 0.0 <= config.polyak < 1.0 or not 0.0 <= config.gamma < 1.0:
+            raise ValueError("polyak and gamma must lie in [0, 1)")
+        return config
+
+
+# ---------------------------------------------------------------------------------------------- networks
+def mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """π(s) ∈ [-1, 1]^m (tanh); `scale`/`bias` map it onto the env's action box and travel with the weights."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], low: np.ndarray, high: np.ndarray):
+        super().__init__()
+        self.net = mlp([obs_dim, *hidden, act_dim])
+        self.register_buffer("scale", torch.as_tensor((high - low) / 2.0, dtype=torch.float32))
+        self.register_buffer("bias", torch.as_tensor((high + low) / 2.0, dtype=torch.float32))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs))
+
+    def to_env(self, action: torch.Tensor) -> torch.Tensor:
+        return action * self.scale + self.bias
+
+
+class Critic(nn.Module):
+    """FQ(s, a): one network, one output per objective."""
+
+    def __init__(self, obs_dim: int, act_dim: int, n_objectives: int, hidden: tuple[int, ...], head: str):
+        super().__init__()
+        self.net = mlp([obs_dim + act_dim, *hidden, n_objectives])
+        self.head = head
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        out = self.net(torch.cat([obs, action], dim=-1))
+        return torch.sigmoid(out) if self.head == "sigmoid" else out
+
+
+class Agent(nn.Module):
+    """Actor, critic, their targets and optimisers: everything a checkpoint must hold about the learner."""
+
+    def __init__(self, obs_dim, act_dim, n_objectives, low, high, config: BPGConfig):
+        super().__init__()
+        self.actor = Actor(obs_dim, act_dim, config.actor_hidden, low, high)
+        self.critic = Critic(obs_dim, act_dim, n_objectives, config.critic_hidden, config.critic_head)
+        self.actor_target = Actor(obs_dim, act_dim, config.actor_hidden, low, high)
+        self.critic_target = Critic(obs_dim, act_dim, n_objectives, config.critic_hidden, config.critic_head)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+            p.requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.config = config
+
+    def state_dict_full(self) -> dict:
+        return {
+            "networks": self.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+        }
+
+    def load_state_dict_full(self, state: dict) -> None:
+        self.load_state_dict(state["networks"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+
+
+# ---------------------------------------------------------------------------------------------- acting
+@torch.no_grad()
+def act(actor: Actor, obs: np.ndarray, noise_std: float = 0.0, generator: torch.Generator | None = None) -> np.ndarray:
+    """The actor's action in [-1, 1]^m for one observation, with weights + N(0, noise_std²) when noise_std > 0.
+
+    The perturbed weights exist only inside this call (a functional forward), so the actor is left exactly as
+    it was — perturbing in place and subtracting the noise again would not restore float32 weights exactly.
+    """
+    x = torch.as_tensor(obs, dtype=torch.float32)
+    linears = [m for m in actor.net if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(linears):
+        weight, bias = layer.weight, layer.bias
+        if noise_std > 0.0:
+            weight = weight + noise_std * torch.randn(weight.shape, generator=generator)
+            bias = bias + noise_std * torch.randn(bias.shape, generator=generator)
+        x = F.linear(x, weight, bias)
+        if i < len(linears) - 1:
+            x = F.relu(x)
+    return torch.tanh(x).numpy()
+
+
+def noise_std(config: BPGConfig, u_last: float | None) -> float:
+    """σ(1 − u_last): explore less as the policy fulfils the spec better; σ when nothing is known yet."""
+    if u_last is None:
+        return config.param_noise
+    return config.param_noise * (1.0 - min(max(u_last, 0.0), 1.0))
+
+
+# ---------------------------------------------------------------------------------------------- learning
+def rms_per_objective(error: torch.Tensor) -> torch.Tensor:
+    """Mean over objectives of M_2(|error|) over the batch: error (batch, n) -> scalar.
+
+    d√m/de_i = e_i / (N·√m) is bounded for every m > 0; only m = 0 exactly gives 0/0, so a clamp far below any
+    real error (it changes no loss value measurably) keeps the gradient finite there, and zero.
+    """
+    return error.square().mean(dim=0).clamp_min(1e-30).sqrt().mean()
+
+
+def critic_loss(agent: Agent, batch: dict[str, torch.Tensor], config: BPGConfig) -> tuple[torch.Tensor, dict]:
+    with torch.no_grad():
+        next_action = agent.actor_target(batch["next_obs"])
+        next_fq = agent.critic_target(batch["next_obs"], next_action)
+        target = (1.0 - config.gamma) * batch["reward"] + config.gamma * (1.0 - batch["terminated"]) * next_fq
+    fq = agent.critic(batch["obs"], batch["action"])
+    loss_td = rms_per_objective(target - fq)
+    loss_fv = rms_per_objective(batch["fv"] - fq)
+    loss = loss_td + config.alpha_fv * loss_fv
+    return loss, {"loss/td": loss_td, "loss/fv": loss_fv, "loss/critic": loss, "fq/mean": fq.mean()}
+
+
+def actor_loss(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable, clip: bool = True):
+    fq = agent.critic(batch["obs"], agent.actor(batch["obs"]))
+    if clip:
+        fq = fq.clamp(0.0, 1.0)
+    u = utility(fq)
+    return -u.mean(), {"loss/actor": -u.mean(), "utility": u.mean(), "fq_pi": fq.mean(dim=0)}
+
+
+def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable, clip: bool = True) -> dict:
+    """One gradient step of the critic, then of the actor, then the polyak targets. Returns float metrics."""
+    config = agent.config
+    loss_c, metrics = critic_loss(agent, batch, config)
+    agent.critic_opt.zero_grad(set_to_none=True)
+    loss_c.backward()
+    nn.utils.clip_grad_norm_(agent.critic.parameters(), config.max_grad_norm)
+    agent.critic_opt.step()
+
+    # The actor's gradient flows through the critic to the action; the critic's own weights need none.
+    for p in agent.critic.parameters():
+        p.requires_grad_(False)
+    loss_a, actor_metrics = actor_loss(agent, batch, utility, clip)
+    agent.actor_opt.zero_grad(set_to_none=True)
+    loss_a.backward()
+    for p in agent.critic.parameters():
+        p.requires_grad_(True)
+    nn.utils.clip_grad_norm_(agent.actor.parameters(), config.max_grad_norm)
+    agent.actor_opt.step()
+
+    soft_update(agent.actor_target, agent.actor, config.polyak)
+    soft_update(agent.critic_target, agent.critic, config.polyak)
+    metrics.update(actor_metrics)
+    out = {}
+    for name, value in metrics.items():
+        value = value.detach()
+        out[name] = value.tolist() if value.ndim else float(value)
+    return out
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, polyak: float) -> None:
+    """target ← polyak · target + (1 − polyak) · source, parameter by parameter."""
+    for t, s in zip(target.parameters(), source.parameters()):
+        t.lerp_(s, 1.0 - polyak)
+
+
+def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {name: torch.from_numpy(value) for name, value in batch.items()}
+
+
+def identity_utility(fq: torch.Tensor) -> torch.Tensor:
+    """The `--no-fpl` ablation's utility: the single (scaled) Q-value of the env's reward."""
+    return fq[..., 0]

@@ -1,0 +1,192 @@
+"""The training loop end to end on Pendulum (small networks, a few hundred steps): smoke, determinism,
+checkpoint/resume equality, the CSV, overrides, rollout and the CLI."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("gymnasium")
+
+import fplc  # noqa: E402
+from fplc.runtime import train as training  # noqa: E402
+from fplc.runtime.bpg import BPGConfig  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "specs" / "pendulum.fpl"
+SMALL = BPGConfig(learning_starts=100, batch_size=32, actor_hidden=(16,), critic_hidden=(32, 32), eval_episodes=2,
+                  polyak=0.9)
+WALL_CLOCK = {"time_s", "steps_per_s"}
+
+
+def new_trainer(tmp_path, steps=400, seed=0, eval_every=200, env="Pendulum-v1", spec=SPEC, config=SMALL, **kw):
+    options = training.RunOptions(spec_path=str(spec), env_id=env, steps=steps, seed=seed, out=str(tmp_path),
+                                  eval_every=eval_every, **kw)
+    return training.start(options, fplc.load(spec), config)
+
+
+def rows(run_dir):
+    with open(Path(run_dir) / "metrics.csv", newline="") as f:
+        return [{k: v for k, v in row.items() if k not in WALL_CLOCK} for row in csv.DictReader(f)]
+
+
+def weights(trainer):
+    return [p.detach().clone() for p in trainer.agent.parameters()]
+
+
+def test_smoke_training_writes_metrics_evaluations_and_a_checkpoint(tmp_path):
+    trainer = new_trainer(tmp_path)
+    assert trainer.run() == "done"
+    table = rows(trainer.run_dir)
+    train_rows = [r for r in table if r["phase"] == "train"]
+    eval_rows = [r for r in table if r["phase"] == "eval"]
+    assert [r["step"] for r in train_rows] == ["200", "400"]
+    assert [r["step"] for r in eval_rows] == ["200", "400"]
+    last = eval_rows[-1]
+    assert -2000 < float(last["eval/return"]) <= 0
+    assert 0 <= float(last["eval/utility"]) <= 1
+    assert set(trainer.spec.leaves) == {k.split("/")[-1] for k in last if k.startswith("eval/fulfillment/")}
+    assert 0 < float(train_rows[-1]["utility"]) <= 1 and float(train_rows[-1]["loss/critic"]) > 0
+    assert (trainer.run_dir / "checkpoint.pt").exists() and not list(trainer.run_dir.glob("*.tmp"))
+    assert (trainer.run_dir / "spec.fpl").read_text() == SPEC.read_text()
+    assert trainer.run_dir.name.startswith("pendulum-Pendulum-v1-0-")
+
+
+def test_same_seed_same_run(tmp_path):
+    first, second = new_trainer(tmp_path / "a", steps=300), new_trainer(tmp_path / "b", steps=300)
+    first.run()
+    second.run()
+    assert rows(first.run_dir) == rows(second.run_dir)
+    assert all(torch.equal(a, b) for a, b in zip(weights(first), weights(second)))
+    third = new_trainer(tmp_path / "c", steps=300, seed=1)
+    third.run()
+    assert not all(torch.equal(a, b) for a, b in zip(weights(first), weights(third)))
+
+
+def _stop_at(trainer, step):
+    def progress(p):
+        if p.step >= step:
+            trainer.request_stop()
+
+    return progress
+
+
+@pytest.mark.parametrize("stop", [200, 290])  # at an episode boundary, and in the middle of an episode
+def test_resume_continues_bit_for_bit(tmp_path, stop):
+    straight = new_trainer(tmp_path / "straight", steps=500)
+    straight.run()
+
+    interrupted = new_trainer(tmp_path / "interrupted", steps=500)
+    assert interrupted.run(_stop_at(interrupted, stop), progress_every=0.0) == "interrupted"
+    assert interrupted.step == stop
+    resumed, csv_bytes = training.resume(interrupted.run_dir)
+    assert resumed.step == stop
+    assert resumed.run(resume_bytes=csv_bytes) == "done"
+
+    assert rows(resumed.run_dir) == rows(straight.run_dir)
+    assert all(torch.equal(a, b) for a, b in zip(weights(straight), weights(resumed)))
+    for a, b in zip(straight.agent.critic_opt.state_dict()["state"].values(),
+                    resumed.agent.critic_opt.state_dict()["state"].values()):
+        assert torch.equal(a["exp_avg_sq"], b["exp_avg_sq"])
+    np.testing.assert_array_equal(straight.buffer.fv, resumed.buffer.fv)
+
+
+def test_a_finished_run_can_be_extended(tmp_path):
+    trainer = new_trainer(tmp_path, steps=300)
+    trainer.run()
+    resumed, csv_bytes = training.resume(trainer.run_dir, steps=450)
+    assert resumed.run(resume_bytes=csv_bytes) == "done" and resumed.step == 450
+
+
+def test_no_fpl_optimises_the_env_reward(tmp_path):
+    trainer = new_trainer(tmp_path, steps=400, no_fpl=True)
+    trainer.run()
+    assert trainer.agent.critic.head == "linear" and trainer.n_objectives == 1
+    train_rows = [r for r in rows(trainer.run_dir) if r["phase"] == "train"]
+    assert "fq_pi/reward" in train_rows[-1] and train_rows[-1]["fq_pi/reward"] != ""
+    # the buffer holds the env's reward, not fulfillments
+    assert trainer.buffer.reward[: trainer.buffer.size].min() < 0
+
+
+def test_overrides_come_from_the_side_file(tmp_path):
+    spec = tmp_path / "p.fpl"
+    spec.write_text(SPEC.read_text())
+    (tmp_path / "p.train.toml").write_text(
+        '[train]\npolyak = 0.8\nbatch_size = 64\n\n[train."Hopper-v5"]\nactor_lr = 1e-3\n')
+    config, source = training.load_config(spec, "Pendulum-v1")
+    assert (config.polyak, config.batch_size, config.actor_lr) == (0.8, 64, 3e-3) and source.endswith("p.train.toml")
+    assert training.load_config(spec, "Hopper-v5")[0].actor_lr == 1e-3
+    (tmp_path / "p.train.toml").write_text("[train]\npolyack = 0.8\n")
+    with pytest.raises(training.TrainError, match="unknown hyperparameter"):
+        training.load_config(spec, "Pendulum-v1")
+
+
+@pytest.mark.parametrize("name", ["pendulum", "reacher", "hopper", "lunar_lander"])
+def test_shipped_overrides_are_valid(name):
+    spec = ROOT / "specs" / f"{name}.fpl"
+    assert spec.exists()
+    training.load_config(spec, "any")
+
+
+def test_rollout_reports_each_objective(tmp_path):
+    trainer = new_trainer(tmp_path, steps=200)
+    trainer.run()
+    reports = training.rollout(trainer.run_dir, episodes=2)
+    assert len(reports) == 2 and all(r.steps == 200 for r in reports)
+    assert set(reports[0].fulfillment) == {"angle", "actuation"}
+    # the rollout's policy is the checkpoint's: its first episode repeats exactly
+    again = training.rollout(trainer.run_dir, episodes=1)
+    assert again[0].env_return == reports[0].env_return
+
+
+def _in_process(*args):
+    """The CLI in this process (no interpreter start-up per case); exit code and stderr."""
+    from typer.testing import CliRunner
+
+    from fplc.cli import app
+
+    result = CliRunner().invoke(app, list(args))
+    return result.exit_code, result.stderr if hasattr(result, "stderr") else result.output
+
+
+def test_cli_errors_are_messages_not_tracebacks(tmp_path):
+    code, stderr = _in_process("train", str(SPEC), "--env", "NoSuchEnv-v0", "--out", str(tmp_path))
+    assert code == 2 and "NoSuchEnv-v0" in stderr and "Traceback" not in stderr
+    code, stderr = _in_process("train", str(ROOT / "specs" / "hopper.fpl"), "--env", "Pendulum-v1",
+                               "--out", str(tmp_path))
+    assert code == 1 and "not provided by Pendulum-v1" in stderr
+    code, stderr = _in_process("train", "--resume", str(tmp_path / "nothing"))
+    assert code == 2 and "no such run directory" in stderr
+    code, stderr = _in_process("train", str(SPEC))
+    assert code == 2 and "--env" in stderr
+    code, stderr = _in_process("rollout", str(tmp_path))
+    assert code == 1 and "checkpoint" in stderr
+
+
+def test_cli_ctrl_c_saves_and_resumes(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen([sys.executable, "-m", "fplc", "train", str(SPEC), "--env", "Pendulum-v1",
+                                "--steps", "100000", "--out", str(tmp_path), "--quiet"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob("*/metrics.csv")):
+        time.sleep(0.2)
+    time.sleep(1.0)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    assert "checkpoint saved" in stderr and "Traceback" not in stderr
+    (run_dir,) = tmp_path.iterdir()
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    assert 0 < state["step"] < 100000
+    resumed, csv_bytes = training.resume(run_dir, steps=state["step"] + 50)
+    assert resumed.run(resume_bytes=csv_bytes) == "done" and resumed.step == state["step"] + 50
