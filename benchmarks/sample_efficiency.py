@@ -264,9 +264,21 @@ class Recorder:
 
 
 def _versions() -> dict:
+    import hashlib
     import importlib.metadata as md
+    import subprocess
 
     out = {"python": platform.python_version()}
+    try:
+        out["git_head"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                                         timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    # The trainer may be edited between runs (uncommitted work included): its fingerprint tells runs apart.
+    digest = hashlib.sha256()
+    for path in sorted((ROOT / "runtime").glob("*.py")):
+        digest.update(path.name.encode() + path.read_bytes())
+    out["runtime_sha256"] = digest.hexdigest()[:16]
     for name in ("torch", "gymnasium", "stable-baselines3", "sb3-contrib", "mujoco", "fplc"):
         try:
             out[name] = md.version(name)
