@@ -35,6 +35,16 @@ RUNS_DIR = ROOT / "benchmarks" / "results" / "runs"
 
 ENVS = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5")
 ALGOS = ("bpg", "sac", "tqc", "crossq", "ddpg")
+# The paper's ablations, as BPG variants: without FPL (the actor maximises the env's reward through the same
+# learner) and with the observed-value loss weight alpha_FV changed from the spec's setting.
+BPG_VARIANTS: dict[str, dict[str, Any]] = {
+    "bpg": {},
+    "bpg-nofpl": {"no_fpl": True},
+    "bpg-afv0": {"alpha_fv": 0.0},
+    "bpg-afv075": {"alpha_fv": 0.75},
+    "bpg-afv2": {"alpha_fv": 2.0},
+}
+ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The issue's budgets (env steps per run) when --steps is not given.
 DEFAULT_STEPS = {"Pendulum-v1": 20_000, "LunarLanderContinuous-v3": 60_000, "Hopper-v5": 60_000, "Reacher-v5": 30_000}
 
@@ -374,11 +384,19 @@ def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
     spec_path = bpg_spec(key.env)
     spec = fplc.load(str(spec_path))
     out = tempfile.mkdtemp(prefix="fplc-bench-")
+    variant = dict(BPG_VARIANTS[key.algo])
+    no_fpl = bool(variant.pop("no_fpl", False))
     options = bpg_train.RunOptions(spec_path=str(spec_path), env_id=key.env, steps=steps, seed=key.seed,
-                                   out=out, eval_every=0, threads=1)
-    trainer = bpg_train.start(options, spec)
+                                   out=out, eval_every=0, threads=1, no_fpl=no_fpl)
+    config, overrides = bpg_train.load_config(spec_path, key.env)
+    if variant:
+        from dataclasses import replace
+
+        config = replace(config, **variant)
+    trainer = bpg_train.start(options, spec, config)
     recorder.data["config"] = {"spec": str(spec_path.relative_to(ROOT)), "spec_source": spec.source,
-                               "bpg": _jsonable(vars(trainer.config)), "overrides": options.overrides_path}
+                               "bpg": _jsonable(vars(trainer.config)), "overrides": overrides,
+                               "no_fpl": no_fpl, "variant": BPG_VARIANTS[key.algo]}
     actor = trainer.agent.actor
 
     @torch.no_grad()
@@ -395,9 +413,31 @@ def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
                 recorder.evaluate(n, policy)
             if n % 100 == 0:
                 progress(n)
+        recorder.data["final"] = bpg_final_metrics(trainer)
     finally:
         trainer.env.close()
         trainer.eval_env.close()
+
+
+def bpg_final_metrics(trainer, samples: int = 10_000) -> dict:
+    """What the paper's ablations report at the end of a run: the spec's utility and fulfillments of the
+    deterministic policy (the runtime's own evaluator), and mean |FQ(s, a) − FV_obs| over stored transitions."""
+    import numpy as np
+    import torch
+
+    metrics = dict(trainer.evaluate())
+    buffer = trainer.buffer
+    n = min(samples, buffer.ready)
+    if n:
+        batch = buffer.sample(n, np.random.default_rng(12345))  # its own generator: training's stream is untouched
+        with torch.no_grad():
+            fq = trainer.agent.critic(torch.as_tensor(batch["obs"], dtype=torch.float32),
+                                      torch.as_tensor(batch["action"], dtype=torch.float32)).numpy()
+        error = np.abs(fq - batch["fv"])
+        metrics["fq_fv_abs_error"] = float(error.mean())
+        metrics["fq_fv_abs_error_per_objective"] = [float(v) for v in error.mean(axis=0)]
+        metrics["fq_minus_fv_mean"] = float((fq - batch["fv"]).mean())  # > 0: overestimation on average
+    return metrics
 
 
 def run_one(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episodes: int, queue=None) -> None:
@@ -410,7 +450,7 @@ def run_one(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episod
         if queue is not None:
             queue.put(message)
 
-    if key.algo == "bpg":
+    if key.algo in BPG_VARIANTS:
         config: dict = {}
         trainer = train_bpg
     else:
@@ -504,7 +544,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="Pendulum-v1", help=f"comma-separated, from {', '.join(ENVS)}")
-    parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated, from {', '.join(ALGOS)}")
+    parser.add_argument("--algos", default=",".join(ALGOS), help=f"comma-separated, from {', '.join(ALL_ALGOS)}")
     parser.add_argument("--seeds", default="0-4", help="e.g. 0-4, or 0,2,5")
     parser.add_argument("--steps", type=int, default=None,
                         help="env steps per run (default per env: " +
@@ -519,8 +559,8 @@ def main(argv: list[str] | None = None) -> int:
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
     algos = [a.strip().lower() for a in args.algos.split(",") if a.strip()]
     problems = [f"unknown env {e!r} (known: {', '.join(ENVS)})" for e in envs if e not in ENVS]
-    problems += [f"unknown algorithm {a!r} (known: {', '.join(ALGOS)})" for a in algos if a not in ALGOS]
-    if "bpg" in algos:
+    problems += [f"unknown algorithm {a!r} (known: {', '.join(ALL_ALGOS)})" for a in algos if a not in ALL_ALGOS]
+    if any(a in BPG_VARIANTS for a in algos):
         problems += [f"no BPG spec for {e}: looked for {', '.join(BPG_SPECS[e])}" for e in envs
                      if e in ENVS and bpg_spec(e) is None]
     try:
