@@ -26,7 +26,10 @@ DOC = ROOT / "docs" / "benchmarks.md"
 
 ENV_ORDER = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5")
 ALGO_ORDER = ("bpg", "sac", "tqc", "crossq", "ddpg")
-ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddpg": "DDPG"}
+ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddpg": "DDPG",
+              "bpg-nofpl": "BPG --no-fpl", "bpg-afv0": "BPG α_FV=0", "bpg-afv075": "BPG α_FV=0.75",
+              "bpg-afv2": "BPG α_FV=2"}
+ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot).
 THRESHOLDS = {
     "Pendulum-v1": (-170.0, -200.0),
@@ -95,6 +98,23 @@ def learning_curve(runs: list[dict]) -> tuple[list[int], list[float], list[float
     means = [statistics.fmean(p[s] for p in per_run) for s in common]
     stds = [statistics.pstdev([p[s] for p in per_run]) if len(per_run) > 1 else 0.0 for s in common]
     return common, means, stds, len(per_run)
+
+
+def ablation_rows(runs: list[dict], env: str) -> list[dict]:
+    """Per BPG variant on `env`: mean ± std over finished seeds of the end-of-run metrics."""
+    rows = []
+    for algo in ABLATION_ORDER:
+        done = [r for r in runs if r["env"] == env and r["algo"] == algo and r.get("status") == "done"
+                and r.get("final")]
+        if not done:
+            continue
+        row = {"algo": algo, "n": len(done), "steps": min(int(r["steps"]) for r in done)}
+        for name in ("eval/return", "eval/utility", "fq_fv_abs_error", "fq_minus_fv_mean"):
+            values = [float(r["final"][name]) for r in done if name in r["final"]]
+            row[name] = (statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0,
+                         len(values)) if values else None
+        rows.append(row)
+    return rows
 
 
 def load_runs(runs_dir: Path) -> list[dict]:
@@ -166,7 +186,8 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
             ax.axhline(t, color="k", ls="--", lw=0.8)
         ax.set_xlabel("env steps")
         ax.set_ylabel("eval return (10 episodes)")
-        ax.legend(fontsize=7, loc="lower right")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "sample_efficiency.png"
@@ -235,6 +256,26 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                 rate = r["steps"] / r["train_s"] if r.get("train_s") else float("nan")
                 lines.append(f"| {env} | {ALGO_LABEL[algo]} | {r['seed']} | {'fail' if s is None else s} "
                              f"| {final:.1f} | {r['steps']} | {rate:.0f} |")
+    ablation_envs = [e for e in envs if any(r["env"] == e and r["algo"] != "bpg" and r["algo"].startswith("bpg")
+                                            for r in runs)]
+    if ablation_envs:
+        lines += ["", "## Ablations (BPG variants)", "",
+                  "End of run, mean ± std over seeds: the env's return and the spec's utility of the deterministic "
+                  "policy (the runtime's evaluator: utility of the episode's average fulfillment, steps an early "
+                  "termination cut off count as 0), and the critic's mean |FQ(s, a) − FV_obs| and mean "
+                  "FQ − FV_obs (> 0: overestimation) over 10,000 stored transitions. `--no-fpl` learns the env's "
+                  "reward with a linear critic head, so its FQ is in reward units and its error is not comparable.",
+                  "", "| env | variant | seeds | steps | return | utility | mean abs(FQ − FV_obs) | mean FQ − FV_obs |",
+                  "|---|---|---|---|---|---|---|---|"]
+
+        def cell(v, digits):
+            return "–" if v is None else f"{v[0]:.{digits}f} ± {v[1]:.{digits}f}"
+
+        for env in ablation_envs:
+            for row in ablation_rows(runs, env):
+                lines.append(f"| {env} | {ALGO_LABEL[row['algo']]} | {row['n']} | {row['steps']} "
+                             f"| {cell(row['eval/return'], 1)} | {cell(row['eval/utility'], 3)} "
+                             f"| {cell(row['fq_fv_abs_error'], 3)} | {cell(row['fq_minus_fv_mean'], 3)} |")
     unfinished = [r for r in runs if r.get("status") != "done"]
     if unfinished:
         lines += ["", "## Not finished (left out of the tables above)", ""]

@@ -210,3 +210,17 @@ def test_zoo_linear_schedule_follows_the_zoo_horizon():
     # After all 60k of our steps the zoo's 5e5-step schedule has decayed by 12%, not to zero.
     assert schedule(1.0) == pytest.approx(7.3e-4)
     assert schedule(0.0) == pytest.approx(7.3e-4 * (1 - 60_000 / 500_000))
+
+
+def test_ablation_rows_average_final_metrics_over_finished_seeds():
+    runs = [
+        run(env="Hopper-v5", algo="bpg-afv0", seed=0, means=(500,),
+            final={"eval/return": 1000.0, "eval/utility": 0.2, "fq_fv_abs_error": 0.6, "fq_minus_fv_mean": 0.5}),
+        run(env="Hopper-v5", algo="bpg-afv0", seed=1, means=(500,),
+            final={"eval/return": 2000.0, "eval/utility": 0.4, "fq_fv_abs_error": 0.4, "fq_minus_fv_mean": 0.3}),
+        run(env="Hopper-v5", algo="bpg-afv0", seed=2, means=(500,), status="running"),
+    ]
+    (row,) = report.ablation_rows(runs, "Hopper-v5")
+    assert row["algo"] == "bpg-afv0" and row["n"] == 2
+    assert row["eval/return"] == pytest.approx((1500.0, 500.0, 2))
+    assert row["fq_fv_abs_error"] == pytest.approx((0.5, 0.1, 2))
