@@ -29,6 +29,10 @@ Each signal is clipped to the range the spec declares before the fulfillments ar
 assumed it), with the spec's compiled numpy functions. Episode ends are the adapter's (for the lunar lander, a
 lander at rest is truncated rather than terminated).
 
+MO-Gymnasium envs (`pip install 'fplc[mo]'`, see `fplc.mo`) work too: their vector reward provides the signals,
+`info["env_reward"]` is the scalar reward of the original Gymnasium env and `info["env_vector_reward"]` the
+env's own reward vector.
+
 Wrap the env as `gym.make` returns it, *before* wrappers that change observations or actions (normalisation,
 frame stacks, rescaling): the adapter reads the physics of the env it was written for, and the wrapper checks that
 the spaces it sees are that env's.
@@ -79,7 +83,11 @@ class _SpecRewards:
         if adapter.observation_space != env.observation_space or adapter.action_space != env.action_space:
             raise ValueError(f"{env_spec.id}: the env's spaces differ from the ones {env_spec.id} is made with; wrap the "
                              "env before any wrapper that changes observations or actions")
-        adapter.env = env
+        bind = getattr(adapter, "bind", None)  # an adapter that must wrap the env itself (fplc.mo) says so
+        if bind is not None:
+            bind(env)
+        else:
+            adapter.env = env
         problems = adapters.check_signals_against(spec, adapter.signals, env_spec.id)
         if problems:
             raise ValueError("; ".join(problems))
@@ -99,7 +107,10 @@ class _SpecRewards:
         result = self.adapter.step(np.asarray(action))
         space = env.observation_space
         obs = np.asarray(result.obs, dtype=space.dtype).reshape(space.shape)
-        return obs, self.fulfillments(result.signals), result.terminated, result.truncated, result.info, result.reward
+        info = dict(result.info)
+        if "vector_reward" in info:  # an MO-Gymnasium env's own vector, kept apart from the fulfillments
+            info["env_vector_reward"] = info.pop("vector_reward")
+        return obs, self.fulfillments(result.signals), result.terminated, result.truncated, info, result.reward
 
     def describe(self, r: np.ndarray) -> dict[str, float]:
         return {leaf: float(value) for leaf, value in zip(self.spec.leaves, r)}
