@@ -16,7 +16,8 @@ What the paper specifies, and where this file fills in what it leaves open (docs
 * Losses: per objective the power mean p = 2 of |error| over the batch (the RMS), averaged over objectives, for
   L_TD and for L_FV against the observed fulfillment values FV_obs (see `fplc.runtime.replay`);
   critic loss = L_TD + α_FV · L_FV.
-* Actor: maximise the batch mean of u_FPL(clip(FQ(s, π(s)), 0, 1)) — u_FPL is the spec compiled for torch.
+* Actor: maximise the batch mean of u_FPL(clip(FQ(s, π(s)), 0, 1)) — u_FPL is the spec compiled for torch, which
+  clips its inputs into [0, 1] itself (a no-op for the sigmoid head).
   Actions are tanh-bounded in [-1, 1] (what the buffer and critic see) and scaled to the env's box for acting.
 * Exploration: performance-based parameter noise — each env step acts with actor weights + N(0, σ(1 − u_last)),
   u_last the latest batch utility; the stored weights are never modified (no perturb-then-restore rounding).
@@ -137,8 +138,10 @@ class Agent(nn.Module):
         self.critic_target.load_state_dict(self.critic.state_dict())
         for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
             p.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        # The fused kernel does Adam's elementwise work in one pass; with the per-tensor loop it was ~30 % of an
+        # update (the critic has 120k weights).
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=True)
         self.config = config
 
     def state_dict_full(self) -> dict:
@@ -204,15 +207,15 @@ def critic_loss(agent: Agent, batch: dict[str, torch.Tensor], config: BPGConfig)
     return loss, {"loss/td": loss_td, "loss/fv": loss_fv, "loss/critic": loss, "fq/mean": fq.mean()}
 
 
-def actor_loss(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable, clip: bool = True):
+def actor_loss(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable):
+    """−mean u(FQ(s, π(s))). The compiled utility itself applies clip(FQ, 0, 1) — its documented input rule, with a
+    straight-through gradient so an overshooting critic still tells the actor which way is better."""
     fq = agent.critic(batch["obs"], agent.actor(batch["obs"]))
-    if clip:
-        fq = fq.clamp(0.0, 1.0)
     u = utility(fq)
     return -u.mean(), {"loss/actor": -u.mean(), "utility": u.mean(), "fq_pi": fq.mean(dim=0)}
 
 
-def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable, clip: bool = True) -> dict:
+def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> dict:
     """One gradient step of the critic, then of the actor, then the polyak targets. Returns float metrics."""
     config = agent.config
     loss_c, metrics = critic_loss(agent, batch, config)
@@ -224,7 +227,7 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable, clip
     # The actor's gradient flows through the critic to the action; the critic's own weights need none.
     for p in agent.critic.parameters():
         p.requires_grad_(False)
-    loss_a, actor_metrics = actor_loss(agent, batch, utility, clip)
+    loss_a, actor_metrics = actor_loss(agent, batch, utility)
     agent.actor_opt.zero_grad(set_to_none=True)
     loss_a.backward()
     for p in agent.critic.parameters():

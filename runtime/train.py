@@ -204,7 +204,7 @@ class Trainer:
         if self.step > config.learning_starts and self.buffer.ready >= config.batch_size:
             for _ in range(config.updates_per_step):
                 batch = to_torch(self.buffer.sample(config.batch_size, self.rng))
-                self.last_metrics = update(self.agent, batch, self.fns.torch_utility, clip=not self.options.no_fpl)
+                self.last_metrics = update(self.agent, batch, self.fns.torch_utility)
             self.u_last = self.last_metrics["utility"]
 
         if result.terminated or result.truncated:

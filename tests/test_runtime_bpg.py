@@ -69,15 +69,16 @@ def test_critic_loss_by_hand():
 
 
 def test_actor_objective_is_the_mean_utility_of_clipped_fq():
+    import fplc
+
     agent = hand_agent(fq=[[1.3, 0.25], [-0.2, 0.81]], next_fq=[[0, 0], [0, 0]])
-
-    def geometric(fq):
-        return torch.sqrt(fq[..., 0] * fq[..., 1])
-
-    loss, metrics = bpg.actor_loss(agent, BATCH, geometric)
-    # clip: (1, 0.25) -> 0.5 ; (0, 0.81) -> 0
+    utility = fplc.loads("fulfillment a, b\nutility = a ∧^0 b").compile("torch").utility
+    loss, metrics = bpg.actor_loss(agent, BATCH, utility)
+    # clip: (1, 0.25) -> sqrt(0.25) = 0.5 ; (0, 0.81) -> 0 ; the batch mean is 0.25
     assert float(metrics["utility"].detach()) == pytest.approx(0.25)
     assert float(loss.detach()) == pytest.approx(-0.25)
+    loss.backward()
+    assert torch.isfinite(agent.critic.offset.grad)
 
 
 def test_soft_update_keeps_polyak_of_the_target():
