@@ -40,6 +40,8 @@ INF = math.inf
 _COLLAPSE = 1e-9
 # Tolerance of the tightness certificate and of every soundness claim.
 TOLERANCE = 1e-9
+# The bounds hold for utility ≥ y − ROUNDING (see `analyse_formula`): floating-point utilities are that exact.
+ROUNDING = 1e-14
 # Resolution and budget of the branch-and-bound refinement (per leaf and direction).
 _RESOLUTION = 1e-12
 _BUDGET = 2000
@@ -177,12 +179,14 @@ class BoundResult:
 
 @dataclass(frozen=True, slots=True)
 class NeedResult:
-    """The smallest utility level y that guarantees `leaf relation value`.
+    """The smallest utility level y that guarantees `leaf relation value` (relation "≥" or "≤").
 
-    `y` is None when no level guarantees it (even utility 1 allows the leaf to miss `value`); 0.0 when every
-    level does. `method` says how it was found: "exact" (closed-form inverse, checked by the forward analysis),
-    "bisection" (on y with the forward analysis; the returned y guarantees it and is within 1e-9 of the
-    smallest such level the analysis can prove), "trivial" or "impossible".
+    y is the largest utility any input violating the requirement can reach (the leaf at `value` included), so
+    utility ≥ y guarantees it — or, when `strict`, only utility > y does (the utility is flat in the leaf there).
+    `method`: "exact" (no leaf used both under ¬ and not: the utility of the witness with the leaf at `value`),
+    "search" (branch and bound; y is an upper bound within `gap` of the true level), "top" (only the largest
+    utility the spec reaches guarantees it), "trivial" (every level does: y = 0) or "impossible" (no level
+    does: y is None). `bound_at_y` is what the forward analysis reports for the leaf at level y.
     """
 
     leaf: str
@@ -190,7 +194,9 @@ class NeedResult:
     value: float
     y: float | None
     method: str
-    bound_at_y: float | None
+    gap: float = 0.0
+    strict: bool = False
+    bound_at_y: float | None = None
 
     def to_json(self) -> dict:
         return {
@@ -199,6 +205,8 @@ class NeedResult:
             "value": self.value,
             "y": self.y,
             "method": self.method,
+            "gap": self.gap,
+            "strict": self.strict,
             "bound_at_y": self.bound_at_y,
         }
 
@@ -674,6 +682,58 @@ class _Analysis:
                 counter += 1
         raise Infeasible(i)
 
+    def maximise(self, box) -> tuple[float, float, list[float]]:
+        """(upper, lower, point): the utility's maximum over `box` lies in [lower, upper]; `point` reaches lower.
+
+        Exact with no mixed-polarity leaf (the best corner); otherwise branch and bound over the mixed leaves.
+        """
+        graph = self.graph
+        mixed = [j for j in range(len(box)) if len(self.polarity[j]) == 2]
+        corner = [a if pol == {-1} else b for (a, b), pol in zip(box, self.polarity)]
+        work = list(box)
+
+        def upper(piece):
+            for d, interval in zip(mixed, piece):
+                work[d] = interval
+            return graph.upper(work)
+
+        def point_of(piece):
+            point = list(corner)
+            for d, (a, b) in zip(mixed, piece):
+                point[d] = (a + b) / 2
+            return point
+
+        root = tuple(box[d] for d in mixed)
+        best_point = point_of(root)
+        best = graph.value(best_point)
+        if not mixed:
+            return max(best, upper(root)), best, best_point
+        heap = [(-upper(root), 0, root)]
+        final = []  # pieces too small to split: their upper bounds stand
+        counter, evals = 1, 0
+        while heap and -heap[0][0] - best > 1e-12 and evals < _BUDGET:
+            _, _, piece = heapq.heappop(heap)
+            widths = [b - a for a, b in piece]
+            k = max(range(len(piece)), key=widths.__getitem__)
+            if widths[k] <= _MIXED_RESOLUTION:
+                final.append(upper(piece))
+                continue
+            a, b = piece[k]
+            m = (a + b) / 2
+            for half in ((a, m), (m, b)):
+                child = piece[:k] + (half,) + piece[k + 1 :]
+                evals += 2
+                bound = upper(child)
+                point = point_of(child)
+                value = graph.value(point)
+                if value > best:
+                    best, best_point = value, point
+                if bound > best:
+                    heapq.heappush(heap, (-bound, counter, child))
+                    counter += 1
+        top = max([best] + final + ([-heap[0][0]] if heap else []))
+        return top, best, best_point
+
     @staticmethod
     def _edge_key(interval, side):
         return interval[0] if side == "min" else -interval[1]
@@ -735,11 +795,15 @@ def analyse_formula(
         raise ValueError(f"domain names unknown leaves: {', '.join(sorted(unknown))}")
     analysis = _Analysis(utility, leaves, dict(lets or {}), domain)
     graph = analysis.graph
-    max_utility = graph.upper(analysis.domain)
+    max_utility = analysis.maximise(analysis.domain)[0]
+    # The bounds are proved for utility ≥ y − η rather than ≥ y: a utility computed in floating point can exceed
+    # its exact value by a few ulps, and where the inverse is steep (1 − f³ ≥ 1 ⇒ f = 0, yet 1 − (1e-7)³ rounds
+    # to 1) that would put a leaf outside an exact interval.
+    level = y - min(ROUNDING, y / 2)
     try:
-        if y > max_utility + _COLLAPSE:
+        if level > max_utility + _COLLAPSE:
             raise Infeasible(graph.roots[0])
-        rule_box, _, _ = analysis.fixpoint(list(analysis.domain), y)
+        rule_box, _, _ = analysis.fixpoint(list(analysis.domain), level)
         box = list(rule_box)
         selected = list(range(len(leaves))) if only is None else [list(leaves).index(n) for n in only]
         hints: dict[tuple[int, str], list[float]] = {}
@@ -748,11 +812,11 @@ def analyse_formula(
                 t = box[i][0] if side == "min" else box[i][1]
                 if analysis.witness(i, t, y, side).utility >= y - TOLERANCE:
                     continue
-                found, certificate = analysis.refine(box, i, y, side)
+                found, certificate = analysis.refine(box, i, level, side)
                 if certificate is not None:
                     hints[(i, side)] = certificate
                 box[i] = (max(box[i][0], found), box[i][1]) if side == "min" else (box[i][0], min(box[i][1], found))
-        box, (req_lo, req_hi), (lo, hi) = analysis.fixpoint(box, y)
+        box, (req_lo, req_hi), (lo, hi) = analysis.fixpoint(box, level)
     except Infeasible:
         return BoundResult(name, y, False, max_utility, MappingProxyType({}), MappingProxyType({}), (), tuple(leaves))
 
@@ -774,7 +838,7 @@ def analyse_formula(
         nid = graph.let_node[let]
         nodes[let] = (max(lo[nid], req_lo[nid], 0.0), min(hi[nid], req_hi[nid], 1.0))
 
-    guarantees = _guarantees(analysis, box, y, (req_lo, req_hi), (lo, hi)) if with_guarantees else []
+    guarantees = _guarantees(analysis, box, level, (req_lo, req_hi), (lo, hi)) if with_guarantees else []
     return BoundResult(
         name,
         y,
@@ -839,14 +903,17 @@ def _guarantees(analysis: _Analysis, box, y, req, rng) -> list[Guarantee]:
 def need(spec, leaf: str, value: float, relation: str = "≥", domain=None) -> NeedResult:
     """The smallest utility level y such that `utility ≥ y` guarantees `leaf relation value` ("≥" or "≤").
 
-    Exact where the leaf occurs with one polarity only: then the answer is the utility of the witness with this
-    leaf at `value` (the best any input with leaf = value can do), checked by the forward analysis. Otherwise
-    bisection on y with the forward analysis, which is monotone in y.
+    Not a search over y: the answer is the largest utility of an input that violates the requirement, because
+    exactly the levels above it force the leaf across. With no leaf used both under ¬ and not, that is the
+    witness with this leaf at `value` and every other leaf at its best — the paper's bound read backwards
+    (n = 2, p = −2: a ≥ 0.8250 needs M_-2(0.8250, 1) = 0.9). Otherwise a branch and bound gives it to within
+    `gap`, rounded up (so the answer still guarantees the requirement).
     """
     return need_formula(spec.utility, spec.leaves, leaf, value, relation, lets=spec.lets, domain=domain)
 
 
 def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain=None) -> NeedResult:
+    """`need` on a bare formula (see `analyse_formula`)."""
     if leaf not in leaves:
         raise KeyError(leaf)
     if relation not in ("≥", "≤"):
@@ -856,9 +923,10 @@ def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain
     analysis = _Analysis(utility, leaves, dict(lets or {}), dict(domain or {}))
     lo_dom, hi_dom = analysis.domain[i]
     ok = _holds(relation, value)
-    strict = _holds(relation, value, 1e-11)  # bisection: only rounding of the refinement itself is forgiven
 
     def bound(y: float) -> float | None:
+        if not 0.0 < y <= 1.0:
+            return None
         result = analyse_formula(utility, leaves, y, lets=lets, domain=domain, only=[leaf], with_guarantees=False)
         if not result.feasible:
             return None
@@ -866,41 +934,30 @@ def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain
         return b.min if relation == "≥" else b.max
 
     if (relation == "≥" and value <= lo_dom) or (relation == "≤" and value >= hi_dom):
-        return NeedResult(leaf, relation, value, 0.0, "trivial", lo_dom if relation == "≥" else hi_dom)
-    # Levels above the largest utility never happen; the question is about the levels that can. The interval
-    # upper bound overestimates that level when a leaf is used both ways: back off to the largest feasible one.
-    y_top = min(1.0, analysis.graph.upper(analysis.domain))
-    top = bound(y_top) if y_top > 0.0 else None
-    if top is None and y_top > 0.0:
-        feasible, infeasible = 0.0, y_top
-        while infeasible - feasible > 1e-12:
-            mid = (feasible + infeasible) / 2
-            if bound(mid) is None:
-                infeasible = mid
-            else:
-                feasible = mid
-        y_top = feasible
-        top = bound(y_top) if y_top > 0.0 else None
-    if top is None or not ok(top):
-        return NeedResult(leaf, relation, value, None, "impossible", top)
-    if len(analysis.polarity[i]) == 1:
-        candidate = analysis.graph.value(analysis.best_point(i, value))
-        if 0.0 < candidate <= 1.0:
-            at = bound(candidate)
-            if at is not None and ok(at):
-                return NeedResult(leaf, relation, value, candidate, "exact", at)
-    # Bisection keeps `high` guaranteed and `low` not (or infeasible-from-below: y ≤ 0 is not a level).
-    low, high = 0.0, y_top
-    for _ in range(60):
-        if high - low <= 1e-10:
-            break
-        mid = (low + high) / 2
-        at = bound(mid)
-        if at is not None and strict(at):
-            high = mid
-        else:
-            low = mid
-    return NeedResult(leaf, relation, value, high, "bisection", bound(high))
+        return NeedResult(leaf, relation, value, 0.0, "trivial", bound_at_y=lo_dom if relation == "≥" else hi_dom)
+    # The inverse, directly: the best utility among inputs that violate the requirement (the leaf on the wrong
+    # side of `value`, or at it). Any level above that forces the leaf across.
+    region = list(analysis.domain)
+    region[i] = (lo_dom, min(value, hi_dom)) if relation == "≥" else (max(value, lo_dom), hi_dom)
+    y, y_low, point = analysis.maximise(region)
+    top, top_low, _ = analysis.maximise(analysis.domain)
+    if y >= top_low - 1e-12:
+        # The violating region holds (nearly) the best input: only the very top level can still guarantee it,
+        # when the best inputs sit exactly at `value` ([a]_-0.5 needs a ≥ 0.5 only at utility 1).
+        at = bound(min(top, 1.0))
+        if at is not None and ok(at):
+            return NeedResult(leaf, relation, value, min(top, 1.0), "top", bound_at_y=at)
+        return NeedResult(leaf, relation, value, None, "impossible", bound_at_y=at)
+    exact = not any(len(pol) == 2 for pol in analysis.polarity)
+    # Flat: an input strictly inside the violating region reaches y, so y itself does not force the leaf.
+    inside = list(point)
+    inside[i] = point[i] - 1e-7 if relation == "≥" else point[i] + 1e-7
+    strict = abs(point[i] - value) > 1e-7 or (
+        region[i][0] <= inside[i] <= region[i][1] and analysis.graph.value(inside) >= y
+    )
+    return NeedResult(
+        leaf, relation, value, y, "exact" if exact else "search", gap=y - y_low, strict=strict, bound_at_y=bound(y)
+    )
 
 
 def _holds(relation: str, value: float, tolerance: float = TOLERANCE):

@@ -74,6 +74,7 @@ def load_spec(path: Path, show_warnings: bool = True):
 from . import check as _check  # noqa: E402,F401
 from . import evaluate as _evaluate  # noqa: E402,F401
 from . import fmt as _fmt  # noqa: E402,F401
+from . import bound as _bound  # noqa: E402,F401
 from . import train as _train  # noqa: E402,F401  (train, rollout)
 from . import plot as _plot  # noqa: E402,F401
 

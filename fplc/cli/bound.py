@@ -1,0 +1,181 @@
+"""`fplc bound SPEC --y 0.9 [--json] [--explain] [--need NAME=0.5]`: what a utility level guarantees.
+
+Text rounds every bound outwards to 2 decimals (a lower bound down, an upper bound up), so a printed guarantee is
+always true; `--json` gives full precision.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from . import EXIT_OK, app, load_spec, usage_error
+
+_NEED = re.compile(r"^\s*(?P<name>[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)\s*(?P<op>>=|<=|≥|≤|=)\s*(?P<value>\S+)\s*$")
+_WIDTH = 100
+
+
+@app.command("bound")
+def bound(
+    spec_path: Path = typer.Argument(..., metavar="SPEC", help="The .fpl file."),
+    y: Optional[float] = typer.Option(None, "--y", metavar="LEVEL", help="Utility level in (0, 1]."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON at full precision."),
+    explain: bool = typer.Option(False, "--explain", help="Show the input that attains each bound."),
+    needs: List[str] = typer.Option(
+        None, "--need", metavar="NAME=VALUE",
+        help="The smallest utility level that guarantees NAME ≥ VALUE (also NAME<=VALUE); repeatable.",
+    ),
+) -> None:
+    """Guarantees of `utility ≥ y`: the least and greatest value every fulfillment can have."""
+    from ..bounds import analyse, need
+
+    if y is None and not needs:
+        raise usage_error("give a utility level with --y LEVEL (e.g. --y 0.9), or ask --need NAME=VALUE")
+    if y is not None and not (0.0 < y <= 1.0):  # also rejects NaN
+        raise usage_error(f"--y must lie in (0, 1], found {y:g}")
+    spec = load_spec(spec_path, show_warnings=False)
+    questions = [q for text in needs or [] for q in _parse_need(spec, text)]
+
+    payload: dict = {}
+    lines: list[str] = []
+    if y is not None:
+        result = analyse(spec, y)
+        payload = result.to_json(witnesses=explain)
+        lines += _describe(spec, result, explain)
+    if questions:
+        answers = [need(spec, leaf, value, relation) for leaf, relation, value in questions]
+        payload["need"] = [a.to_json() for a in answers]
+        if lines:
+            lines.append("")
+        lines += [_describe_need(a) for a in answers]
+    if as_json:
+        sys.stdout.write(json.dumps(payload, indent=2, ensure_ascii=False) + "\n")
+    else:
+        sys.stdout.write("\n".join(lines) + "\n")
+    raise typer.Exit(EXIT_OK)
+
+
+def _parse_need(spec, text: str) -> list[tuple[str, str, float]]:
+    match = _NEED.match(text)
+    if not match:
+        raise usage_error(f"--need expects NAME=VALUE, NAME>=VALUE or NAME<=VALUE (e.g. speed[0]=0.5), found {text!r}")
+    name, op, raw = match["name"], match["op"], match["value"]
+    try:
+        value = float(raw)
+    except ValueError:
+        raise usage_error(f"--need {name}: {raw!r} is not a number") from None
+    if not 0.0 <= value <= 1.0:  # also rejects NaN
+        raise usage_error(f"--need {name}: a fulfillment lies in [0, 1], found {raw}")
+    relation = "≤" if op in ("<=", "≤") else "≥"
+    if name in spec.leaves:
+        leaves = [name]
+    elif name in spec.fulfillments:  # a whole vector: ask for every element
+        leaves = list(spec.fulfillments[name].leaf_names)
+    else:
+        known = ", ".join(spec.fulfillments) or "none"
+        raise usage_error(f"--need {name}: {spec.filename} has no fulfillment `{name}` (it has: {known})")
+    return [(leaf, relation, value) for leaf in leaves]
+
+
+# ---------------------------------------------------------------------------------------------- text
+def _fmt(value: float, direction: str) -> str:
+    from ..bounds import _round_out
+
+    return f"{_round_out(value, direction, 2):.2f}"
+
+
+def _leaf_text(b, domain=(0.0, 1.0)) -> str:
+    low, high = b.min > domain[0], b.max < domain[1]
+    lo = _fmt(b.min, "down") + ("" if b.tight_min else "*")
+    hi = _fmt(b.max, "up") + ("" if b.tight_max else "*")
+    if low and high:
+        return f"{lo} ≤ {b.name} ≤ {hi}"
+    if low:
+        return f"{b.name} ≥ {lo}"
+    if high:
+        return f"{b.name} ≤ {hi}"
+    return f"{b.name}: no bound"
+
+
+def _wrap(items: list[str], indent: str = "  ") -> list[str]:
+    lines, current = [], indent
+    for item in items:
+        if current.strip() and len(current) + 3 + len(item) > _WIDTH:
+            lines.append(current)
+            current = indent
+        current += ("   " if current.strip() else "") + item
+    if current.strip():
+        lines.append(current)
+    return lines
+
+
+def _describe(spec, result, explain: bool) -> list[str]:
+    level = f"{result.y:g}"
+    if not result.feasible:
+        return [
+            f"no input reaches utility ≥ {level}: the utility is at most {result.max_utility:.4g} "
+            "(nothing to guarantee)"
+        ]
+    lines = [f"if utility ≥ {level} then:"]
+    for info in spec.fulfillments.values():
+        lines += _wrap([_leaf_text(result.leaves[leaf]) for leaf in info.leaf_names])
+    for name, (lo, hi) in result.nodes.items():
+        if name == "utility":
+            continue
+        parts = []
+        if lo > 0.0:
+            parts.append(f"{name} ≥ {_fmt(lo, 'down')}")
+        if hi < 1.0:
+            parts.append(f"{name} ≤ {_fmt(hi, 'up')}")
+        if parts:
+            lines.append(f"  let {'   '.join(parts)}")
+    for g in result.guarantees:
+        lines.append(f"  {g.describe()}" + (f"   (from {g.node})" if g.node != "utility" else ""))
+    if not result.tight:
+        lines.append("  * conservative: sound, but no input was found that attains it")
+    if explain:
+        lines += _explain(spec, result)
+    return lines
+
+
+def _explain(spec, result) -> list[str]:
+    lines = ["", "witnesses (this leaf at its bound, every other leaf where it helps the utility most):"]
+    for leaf in spec.leaves:
+        b = result.leaves[leaf]
+        for side, value, w, tight in (
+            ("≥", b.min, b.witness_min, b.tight_min),
+            ("≤", b.max, b.witness_max, b.tight_max),
+        ):
+            if (side == "≥" and value <= 0.0) or (side == "≤" and value >= 1.0):
+                continue
+            inputs = ", ".join(f"{k} = {v:.4f}" for k, v in w.leaves.items() if k == leaf or v != 1.0)
+            rest = " (others 1)" if any(v == 1.0 for k, v in w.leaves.items() if k != leaf) else ""
+            verdict = "tight: attained" if tight else "conservative: not attained"
+            lines.append(f"  {leaf} {side} {value:.6f}: {inputs}{rest} → utility {w.utility:.6f}  ({verdict})")
+    for g in result.guarantees:
+        lines.append(f"  {g.describe()}: the alternatives imply")
+        for operand, branch in zip(g.operands, g.branches):
+            implied = ", ".join(f"{k} ∈ [{lo:.4f}, {hi:.4f}]" for k, (lo, hi) in branch.items()) or "nothing more"
+            lines.append(f"    if {operand}: {implied}")
+    if len(lines) == 2:
+        lines.append("  (no leaf has a bound other than [0, 1])")
+    return lines
+
+
+def _describe_need(answer) -> str:
+    goal = f"{answer.leaf} {answer.relation} {answer.value:g}"
+    if answer.y is None:
+        if answer.bound_at_y is None:
+            return f"{goal}: no utility level guarantees it"
+        return f"{goal}: no utility level guarantees it (even at the highest, {answer.leaf} can be {answer.bound_at_y:.4g})"
+    if answer.method == "trivial":
+        return f"{goal}: holds at every utility level"
+    level = math.ceil(answer.y * 10**4 - 1e-9) / 10**4  # rounded up: the printed level still guarantees it
+    op = ">" if answer.strict and level == answer.y else "≥"
+    return f"{goal} needs utility {op} {level:.4f}   ({answer.method}; y = {answer.y!r})"
