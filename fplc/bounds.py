@@ -505,9 +505,10 @@ def _root(v: float, k: float) -> float:
 def _round_out(value: float, direction: str, digits: int) -> float:
     """Round a bound to `digits` decimals without making it claim more than it does."""
     scale = 10**digits
-    # A value within rounding of a printed number is that number (0.9000000000000001 prints as 0.90).
+    # A value within 1e-12 of a printed number is that number (0.5999999999999736 prints as 0.60): the bounds
+    # themselves carry a rounding margin of that order (see ROUNDING), which is no claim to print.
     snapped = round(value * scale)
-    if abs(value * scale - snapped) < 1e-9:
+    if abs(value - snapped / scale) < 1e-12:
         return snapped / scale
     return (math.floor(value * scale) if direction == "down" else math.ceil(value * scale)) / scale
 

@@ -416,17 +416,42 @@ def test_docs_console_examples_are_real_output():
 
 
 def test_docs_numbers_are_computed():
-    """Every number docs/bounds.md states about the worked example and the theorem, recomputed."""
+    """Every number docs/bounds.md states in its prose, recomputed (the console blocks are run above)."""
     page = DOC.read_text(encoding="utf-8")
-    claims = {
-        "(2(0.9^-2 − 1) + 1)^(-1/2) = 0.8250286": paper_bound(-2, 2, 0.9),
-        "(2(0.5^-2 − 1) + 1)^(-1/2) = 0.3779645": paper_bound(-2, 2, 0.5),
-        "0.9^2 = 0.81": 0.9**2,
-        "M_-2(0.38, 1) = 0.5031": reference.power_mean([0.38, 1.0], -2),
-        "4y³ = 0.5": 4 * 0.5**3,
-    }
-    for text, value in claims.items():
+    inner = 1 / (2 / 0.9 - 1)
+    lander = 1 / (5 / 0.9 - 4)
+    claims = [
+        ("(2(0.9^-2 − 1) + 1)^(-1/2) = 0.8250286", paper_bound(-2, 2, 0.9)),
+        ("(2(0.5^-2 − 1) + 1)^(-1/2) = 0.3779645", paper_bound(-2, 2, 0.5)),
+        ("M_-2(0.38, 1) = 0.5024", reference.power_mean([0.38, 1.0], -2)),
+        ("4y³ = 0.5", 4 * 0.5**3),
+        ("0.52 · 2.5 = 1.3", 0.52 * 2.5),
+        ("√0.8 = 0.8944", math.sqrt(0.8)),
+        ("1/(2/0.9 − 1) = 0.8182", inner),
+        ("1/(4/(1/(2/0.9 − 1)) − 3) = 0.5294", 1 / (4 / inner - 3)),
+        ("1/(3/(1/(2/0.9 − 1)) − 2) = 0.6000", 1 / (3 / inner - 2)),
+        ("1/(7/0.9 − 6) = 0.5625", 1 / (7 / 0.9 - 6)),
+        ("1/(5/0.9 − 4) = 0.6429", lander),
+        ("1.1/(5/0.9 − 4) − 0.1 = 0.6071", 1.1 * lander - 0.1),
+        ("1.5/(5/0.9 − 4) − 0.5 = 0.4643", 1.5 * lander - 0.5),
+    ]
+    for text, value in claims:
         assert text in page, text
-        shown = float(text.rsplit("= ", 1)[1])
-        decimals = len(text.rsplit(".", 1)[1])
-        assert round(value, decimals) == shown, text
+        shown = text.rsplit("= ", 1)[1]
+        assert f"{value:.{len(shown.split('.')[1])}f}" == shown, (text, value)
+    # The prose's other claims about those numbers.
+    assert "2(0.25 − 1) + 1 < 0" in page and 2 * (0.25 - 1) + 1 < 0
+    assert "needs a ≥ 1/(2/0.9 − 1/0.95)" in page
+    spec = fplc.loads("fulfillment a, b\nutility = a ∧^-2 b")
+    drift = paper_bound(-2, 2, 0.9) - spec.bound(0.9)["a"].min
+    assert "differs from the formula in the 14th digit" in page and 1e-14 <= drift < 1e-13
+    for leaf, value in (("speed[0]", 0.5294), ("effort[0]", 0.6)):  # the hopper numbers are the analysis's
+        assert round(fplc.load("specs/hopper.fpl").bound(0.9)[leaf].min, 4) == value
+
+
+def test_docs_python_examples():
+    import doctest
+
+    failures, tried = doctest.testfile(str(DOC.resolve()), module_relative=False, globs={"fplc": fplc},
+                                       optionflags=doctest.ELLIPSIS)
+    assert tried >= 3 and failures == 0

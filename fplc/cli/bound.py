@@ -145,6 +145,8 @@ def _describe(spec, result, explain: bool) -> list[str]:
 
 
 def _explain(spec, result) -> list[str]:
+    from ..bounds import _round_out
+
     lines = ["", "witnesses (this leaf at its bound, every other leaf where it helps the utility most):"]
     for leaf in spec.leaves:
         b = result.leaves[leaf]
@@ -157,7 +159,8 @@ def _explain(spec, result) -> list[str]:
             inputs = ", ".join(f"{k} = {v:.4f}" for k, v in w.leaves.items() if k == leaf or v != 1.0)
             rest = " (others 1)" if any(v == 1.0 for k, v in w.leaves.items() if k != leaf) else ""
             verdict = "tight: attained" if tight else "conservative: not attained"
-            lines.append(f"  {leaf} {side} {value:.6f}: {inputs}{rest} → utility {w.utility:.6f}  ({verdict})")
+            shown = _round_out(value, "down" if side == "≥" else "up", 6)
+            lines.append(f"  {leaf} {side} {shown:.6f}: {inputs}{rest} → utility {w.utility:.6f}  ({verdict})")
     for g in result.guarantees:
         lines.append(f"  {g.describe()}: the alternatives imply")
         for operand, branch in zip(g.operands, g.branches):
