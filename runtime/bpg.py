@@ -247,9 +247,8 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> d
 
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, polyak: float) -> None:
-    """target ← polyak · target + (1 − polyak) · source, parameter by parameter."""
-    for t, s in zip(target.parameters(), source.parameters()):
-        t.lerp_(s, 1.0 - polyak)
+    """target ← polyak · target + (1 − polyak) · source, for every parameter (one fused call)."""
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), 1.0 - polyak)
 
 
 def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:

@@ -58,6 +58,20 @@ class _Bar:
                              utility="–" if p.utility is None else f"{p.utility:.3f}", detail=detail)
 
 
+class _Lines:
+    """Progress for logs (stderr not a terminal): one line per evaluation."""
+
+    def __init__(self):
+        self.seen = None
+
+    def __call__(self, p) -> None:
+        if p.last_eval is not None and p.last_eval is not self.seen:
+            self.seen = p.last_eval
+            err.print(f"step {p.step}/{p.total}  {p.steps_per_s:.0f} steps/s  eval return "
+                      f"{p.last_eval['eval/return']:.1f}  utility {p.last_eval['eval/utility']:.3f}  "
+                      f"{_fulfillment_text(p.fulfillment)}")
+
+
 @app.command()
 def train(
     spec_path: Optional[Path] = typer.Argument(None, metavar="SPEC", help="The .fpl spec (omit with --resume)."),
@@ -103,8 +117,10 @@ def train(
 
     previous = training.install_interrupt(trainer)
     try:
-        if quiet or not err.is_terminal:
+        if quiet:
             status = trainer.run(None, resume_bytes=csv_bytes)
+        elif not err.is_terminal:  # a log file: one line per evaluation instead of a bar
+            status = trainer.run(_Lines(), resume_bytes=csv_bytes)
         else:
             with _Bar(trainer.options.steps, trainer.step) as bar:
                 status = trainer.run(bar, resume_bytes=csv_bytes)
