@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -124,3 +125,42 @@ def test_sb3_example_runs_by_its_docstring_command(tmp_path):
         assert math.isfinite(before) and math.isfinite(after)
     assert 0.0 <= float(lines["utility_of_mean"][1]) <= 1.0
     assert (tmp_path / "sac_pendulum.zip").exists()
+
+
+# ---------------------------------------------------------------------------------------------- the tutorial
+TUTORIAL = ROOT / "docs" / "tutorial.md"
+CONSOLE = re.compile(r"```console\n\$ (.*?)\n(.*?)```", re.S)
+FILES = re.compile(r"saved as `(\w+\.fpl)`:\n\n(?:<!-- error: FPL\d+ -->\n)?```fpl\n(.*?)```|"
+                   r"With this\n`(\w+\.fpl)`:\n\n```fpl\n(.*?)```", re.S)
+FAST = ("fplc check", "fplc eval", "fplc bound", "fplc fmt")
+
+
+def tutorial_commands() -> list[tuple[str, str]]:
+    return [(c, shown) for c, shown in CONSOLE.findall(TUTORIAL.read_text(encoding="utf-8")) if c.startswith(FAST)]
+
+
+def test_tutorial_shows_the_fast_commands():
+    commands = [c for c, _ in tutorial_commands()]
+    assert any(c.startswith("fplc bound") for c in commands) and any(c.startswith("fplc check") for c in commands)
+
+
+@pytest.mark.parametrize("command,shown", tutorial_commands(), ids=[c for c, _ in tutorial_commands()])
+def test_tutorial_outputs_are_what_the_committed_code_prints(command, shown, tmp_path):
+    # Spec files the tutorial has the reader create are written from its own fpl blocks.
+    text = TUTORIAL.read_text(encoding="utf-8")
+    files = {}
+    for match in FILES.finditer(text):
+        name, body = (match.group(1), match.group(2)) if match.group(1) else (match.group(3), match.group(4))
+        files[name] = body
+    args = command.split()[1:]
+    cwd = ROOT
+    if any(arg in files for arg in args):
+        cwd = tmp_path
+        for name, body in files.items():
+            (tmp_path / name).write_text(body, encoding="utf-8")
+    if "--env" in args:
+        pytest.importorskip("gymnasium")
+    result = subprocess.run([sys.executable, "-m", "fplc", *args], cwd=cwd, capture_output=True, text=True,
+                            timeout=300)
+    printed = [line for line in (result.stdout + result.stderr).splitlines() if "XDG_RUNTIME_DIR" not in line]
+    assert printed == shown.rstrip("\n").splitlines()
