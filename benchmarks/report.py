@@ -176,7 +176,9 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
         ax = axes[1][col]
         for algo in algos:
             group = [r for r in runs if r["env"] == env and r["algo"] == algo and r["evals"]]
-            steps, mean, std, n = learning_curve(group)
+            # Runs that stopped at the threshold (--stop-at-threshold) would cut every curve at the earliest stop.
+            full = [r for r in group if r.get("stopped_at") is None]
+            steps, mean, std, n = learning_curve(full or group)
             if not steps:
                 continue
             ax.plot(steps, mean, color=colors[algo], lw=1.3, label=f"{ALGO_LABEL[algo]} (n={n})")
@@ -207,7 +209,9 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
         "sb3-contrib TQC and CrossQ with rl-baselines3-zoo hyperparameters (the table and its caveats are in "
         "`benchmarks/sample_efficiency.py`). Every run is evaluated every 1,000 env steps on 10 deterministic "
         "episodes with fixed seeds, scored by the env's **original** return — BPG included. Steps to threshold "
-        "is the first evaluation whose mean return reaches the threshold. A run that never reaches it within its "
+        "is the first evaluation whose mean return reaches the threshold. Runs marked *stopped at threshold* were "
+        "ended at that evaluation to save CPU (`--stop-at-threshold`, strictest threshold of the env); the "
+        "learning curves use the runs that ran their full budget. A run that never reaches it within its "
         "budget is a failure: it counts in `seeds`, lowers `success`, and enters the median as +∞ (`> 20k` means "
         "the median run did not reach it within 20k steps). One torch thread per run, 2 runs at a time, on a "
         "shared 2-core CPU machine.",
@@ -243,8 +247,9 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
               "Steps to the headline threshold per seed (`fail`: not reached within the budget), final evaluation "
               "(mean of the last evaluation) and training throughput (env steps per second of training time, "
               "evaluation excluded; the machine is shared, so these vary with its load).", "",
-              "| env | algorithm | seed | steps to threshold | final return | budget | train steps/s |",
-              "|---|---|---|---|---|---|---|"]
+              "| env | algorithm | seed | steps to threshold | last eval return | steps run | budget "
+              "| train steps/s |",
+              "|---|---|---|---|---|---|---|---|"]
     for env in envs:
         threshold = THRESHOLDS[env][0]
         for algo in ALGO_ORDER:
@@ -253,9 +258,11 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
             for r in group:
                 s = steps_to_threshold(r["evals"], threshold)
                 final = r["evals"][-1]["mean"] if r["evals"] else float("nan")
-                rate = r["steps"] / r["train_s"] if r.get("train_s") else float("nan")
+                ran = r["evals"][-1]["step"] if r["evals"] else 0
+                rate = ran / r["train_s"] if r.get("train_s") else float("nan")
+                stopped = " (stopped at threshold)" if r.get("stopped_at") is not None else ""
                 lines.append(f"| {env} | {ALGO_LABEL[algo]} | {r['seed']} | {'fail' if s is None else s} "
-                             f"| {final:.1f} | {r['steps']} | {rate:.0f} |")
+                             f"| {final:.1f} | {ran}{stopped} | {r['steps']} | {rate:.0f} |")
     ablation_envs = [e for e in envs if any(r["env"] == e and r["algo"] != "bpg" and r["algo"].startswith("bpg")
                                             for r in runs)]
     if ablation_envs:

@@ -48,6 +48,10 @@ ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The issue's budgets (env steps per run) when --steps is not given.
 DEFAULT_STEPS = {"Pendulum-v1": 20_000, "LunarLanderContinuous-v3": 60_000, "Hopper-v5": 60_000, "Reacher-v5": 30_000}
 
+# With --stop-at-threshold a run ends at its first evaluation at or above this return: the strictest of the
+# report's thresholds (benchmarks/report.py THRESHOLDS), so every steps-to-threshold number is still measured.
+STOP_AT = {"Pendulum-v1": -170.0, "LunarLanderContinuous-v3": 200.0, "Hopper-v5": 2000.0, "Reacher-v5": -3.75}
+
 # BPG's spec per env: the first path that exists (the runtime's specs land in specs/ as they are written).
 BPG_SPECS = {
     "Pendulum-v1": ("specs/pendulum.fpl",),
@@ -151,15 +155,18 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def run_state(data: dict | None, steps: int, host: str | None = None) -> str:
+def run_state(data: dict | None, steps: int, host: str | None = None, stop_at_threshold: bool = False) -> str:
     """What a sweep asking for `steps` should do with a run whose JSON is `data`.
 
     "done": finished with at least that budget (skip); "busy": a live process on this host is writing it (skip);
-    "todo": missing, interrupted, failed, or finished with a smaller budget (start it from step 0).
+    "todo": missing, interrupted, failed, or finished with a smaller budget (start it from step 0). A run that
+    stopped at its threshold only satisfies a sweep that also stops there; a full-curve sweep redoes it.
     """
     if data is None:
         return "todo"
     if data.get("status") == "done" and int(data.get("steps", 0)) >= steps:
+        if data.get("stopped_at") is not None and not stop_at_threshold:
+            return "todo"
         return "done"
     if data.get("status") == "running":
         host = socket.gethostname() if host is None else host
@@ -168,7 +175,8 @@ def run_state(data: dict | None, steps: int, host: str | None = None) -> str:
     return "todo"
 
 
-def plan(runs_dir: Path, envs, algos, seeds, steps_for: Callable[[str], int]) -> list[tuple[RunKey, str]]:
+def plan(runs_dir: Path, envs, algos, seeds, steps_for: Callable[[str], int],
+         stop_at_threshold: bool = False) -> list[tuple[RunKey, str]]:
     """Every requested run and its state, ordered seed-major so that an interrupted sweep has covered every
     algorithm with its first seeds before any algorithm gets its later ones."""
     out = []
@@ -176,7 +184,9 @@ def plan(runs_dir: Path, envs, algos, seeds, steps_for: Callable[[str], int]) ->
         for seed in seeds:
             for algo in algos:
                 key = RunKey(env, algo, seed)
-                out.append((key, run_state(read_run(run_path(runs_dir, key)), steps_for(env))))
+                state = run_state(read_run(run_path(runs_dir, key)), steps_for(env),
+                                  stop_at_threshold=stop_at_threshold)
+                out.append((key, state))
     return out
 
 
@@ -236,8 +246,10 @@ class Recorder:
     """Collects the evaluations of one run and rewrites its JSON after each."""
 
     def __init__(self, path: Path, key: RunKey, steps: int, eval_every: int, eval_episodes: int, config: dict,
-                 report: Callable[[dict], None] | None = None):
+                 report: Callable[[dict], None] | None = None, stop_at: float | None = None):
         self.path, self.key, self.report = path, key, report
+        self.stop_at = stop_at
+        self.stop = False  # set when an evaluation reached `stop_at`: the trainer ends the run there
         self.eval_every, self.seeds = eval_every, eval_seeds(key.seed, eval_episodes)
         self.started = time.time()
         self.data = {
@@ -246,6 +258,7 @@ class Recorder:
             "status": "running", "host": socket.gethostname(), "pid": os.getpid(),
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "wall_s": 0.0, "train_s": 0.0,
             "config": config, "versions": _versions(), "evals": [],
+            "stop_at_threshold": stop_at, "stopped_at": None,
         }
         self.eval_s = 0.0
         write_run(path, self.data)
@@ -259,6 +272,9 @@ class Recorder:
         row = {"step": step, "mean": float(np.mean(returns)), "std": float(np.std(returns)),
                "returns": [round(r, 3) for r in returns]}
         self.data["evals"].append(row)
+        if self.stop_at is not None and row["mean"] >= self.stop_at:
+            self.stop = True
+            self.data["stopped_at"] = step
         self.data["wall_s"] = round(time.time() - self.started, 1)
         self.data["train_s"] = round(self.data["wall_s"] - self.eval_s, 1)
         write_run(self.path, self.data)
@@ -356,7 +372,7 @@ def train_sb3(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
                 recorder.evaluate(n, policy)
             if n % 100 == 0:
                 progress(n)
-            return True
+            return not recorder.stop
 
     model.learn(total_timesteps=steps, callback=Hook(), progress_bar=False)
 
@@ -413,6 +429,8 @@ def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
                 recorder.evaluate(n, policy)
             if n % 100 == 0:
                 progress(n)
+            if recorder.stop:
+                break
         recorder.data["final"] = bpg_final_metrics(trainer)
     finally:
         trainer.env.close()
@@ -440,7 +458,8 @@ def bpg_final_metrics(trainer, samples: int = 10_000) -> dict:
     return metrics
 
 
-def run_one(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episodes: int, queue=None) -> None:
+def run_one(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episodes: int, queue=None,
+            stop_at: float | None = None) -> None:
     """Entry point of a child process: one run, start to finish."""
     import torch
 
@@ -456,15 +475,17 @@ def run_one(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episod
     else:
         config = _jsonable(HYPERPARAMS[key.algo][key.env])
         trainer = train_sb3
-    recorder = Recorder(run_path(Path(runs_dir), key), key, steps, eval_every, eval_episodes, config, report)
+    recorder = Recorder(run_path(Path(runs_dir), key), key, steps, eval_every, eval_episodes, config, report,
+                        stop_at)
     trainer(key, steps, recorder, lambda n: report({"key": key.name, "step": n}))
     recorder.finish()
     report({"key": key.name, "done": True, "wall_s": recorder.data["wall_s"]})
 
 
-def _child(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episodes: int, queue) -> None:
+def _child(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episodes: int, queue,
+           stop_at: float | None = None) -> None:
     try:
-        run_one(key, steps, runs_dir, eval_every, eval_episodes, queue)
+        run_one(key, steps, runs_dir, eval_every, eval_episodes, queue, stop_at)
     except BaseException as error:  # the parent shows it; the JSON stays "running" with a dead pid -> rerun
         import traceback
 
@@ -475,7 +496,7 @@ def _child(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episode
 
 # ------------------------------------------------------------------------------------------ the sweep (parent)
 def sweep(todo: list[RunKey], steps_for: Callable[[str], int], runs_dir: Path, jobs: int, eval_every: int,
-          eval_episodes: int) -> int:
+          eval_episodes: int, stop_at_threshold: bool = False) -> int:
     import multiprocessing as mp
     import queue as queue_mod
 
@@ -501,8 +522,9 @@ def sweep(todo: list[RunKey], steps_for: Callable[[str], int], runs_dir: Path, j
             while pending and len(running) < jobs:
                 key = pending.pop(0)
                 steps = steps_for(key.env)
+                stop_at = STOP_AT[key.env] if stop_at_threshold else None
                 proc = ctx.Process(target=_child, args=(key, steps, str(runs_dir), eval_every, eval_episodes,
-                                                        messages), name=key.name)
+                                                        messages, stop_at), name=key.name)
                 proc.start()
                 task = progress.add_task(key.name, total=steps, info="")
                 running[key.name] = (proc, task)
@@ -553,6 +575,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-every", type=int, default=1000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--runs-dir", default=str(RUNS_DIR))
+    parser.add_argument("--stop-at-threshold", action="store_true",
+                        help="end each run at its first evaluation reaching the env's strictest threshold "
+                             "(steps to threshold are still measured; learning curves stop there)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     args = parser.parse_args(argv)
 
@@ -577,7 +602,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.steps if args.steps is not None else DEFAULT_STEPS[env]
 
     runs_dir = Path(args.runs_dir)
-    states = plan(runs_dir, envs, algos, seeds, steps_for)
+    states = plan(runs_dir, envs, algos, seeds, steps_for, args.stop_at_threshold)
     todo = [key for key, state in states if state == "todo"]
     counts = {s: sum(1 for _, st in states if st == s) for s in ("done", "busy", "todo")}
     print(f"{len(states)} runs: {counts['done']} done, {counts['busy']} running elsewhere, {counts['todo']} to run",
@@ -588,7 +613,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not todo:
         return 0
-    failures = sweep(todo, steps_for, runs_dir, max(1, args.jobs), args.eval_every, args.eval_episodes)
+    failures = sweep(todo, steps_for, runs_dir, max(1, args.jobs), args.eval_every, args.eval_episodes,
+                     args.stop_at_threshold)
     return 1 if failures else 0
 
 

@@ -224,3 +224,21 @@ def test_ablation_rows_average_final_metrics_over_finished_seeds():
     assert row["algo"] == "bpg-afv0" and row["n"] == 2
     assert row["eval/return"] == pytest.approx((1500.0, 500.0, 2))
     assert row["fq_fv_abs_error"] == pytest.approx((0.5, 0.1, 2))
+
+
+def test_a_run_stopped_at_threshold_only_satisfies_a_stopping_sweep():
+    stopped = {"status": "done", "steps": 20000, "stopped_at": 4000}
+    assert harness.run_state(stopped, 20000, stop_at_threshold=True) == "done"
+    assert harness.run_state(stopped, 20000) == "todo"  # a full-curve sweep redoes it
+    full = {"status": "done", "steps": 20000, "stopped_at": None}
+    assert harness.run_state(full, 20000, stop_at_threshold=True) == "done"
+
+
+def test_stop_thresholds_are_the_reports_strictest():
+    assert harness.STOP_AT == {env: max(ts) for env, ts in report.THRESHOLDS.items()}
+
+
+def test_stopped_run_counts_as_success_at_every_lower_threshold():
+    r = run(seed=0, means=(-900, -190, -160), steps=20000, stopped_at=3000)
+    assert report.summarize([r], "Pendulum-v1", "sac", -170).steps == (3000,)
+    assert report.summarize([r], "Pendulum-v1", "sac", -200).steps == (2000,)
