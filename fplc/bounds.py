@@ -10,9 +10,9 @@ The answer is computed in three steps (docs/bounds.md has the mathematics and th
    uses the siblings at their smallest; ¬ swaps lower and upper; ∨ is ¬∧¬; offsets, emphasis and constants are
    inverted in closed form; a leaf that occurs several times keeps the intersection of its requirements. Sibling
    ranges come from interval evaluation over the current leaf box, and the two passes repeat to a fixpoint.
-2. **Refinement.** A bound that step 1 leaves loose (a leaf repeated, possibly under both ¬ and not) is tightened
-   by a branch-and-bound search on that leaf alone: a piece of its range is excluded when the interval upper bound
-   of the utility over that piece (the other leaves anywhere in their box) is below y.
+2. **Refinement.** A bound that step 1 leaves loose (a leaf repeated under both ¬ and not) is tightened by a
+   branch and bound over that leaf and the leaves used both ways: a piece is excluded when the interval upper
+   bound of the utility over it (every other leaf anywhere in its box) is below y.
 3. **Witnesses.** For each bound, the point with this leaf at its bound and every other leaf at the value that
    maximises the utility (1 for a leaf only used positively, 0 under ¬, a searched value for a leaf used both
    ways). If that point reaches utility ≥ y (to 1e-9), the bound is attained — no larger lower bound is true — and
@@ -21,15 +21,19 @@ The answer is computed in three steps (docs/bounds.md has the mathematics and th
 Disjunctions give no single-operand bound when another operand can reach 1; they give a disjunctive guarantee,
 "at least one of {φ, ψ} ≥ L", reported with, per alternative, the leaf bounds that alternative implies.
 
-Numbers are IEEE doubles: the closed forms are evaluated in log space (no overflow for p = −50 and tiny inputs),
-and soundness is claimed and tested up to 1e-9 absolute.
+Numbers are IEEE doubles: the closed forms are evaluated in log space (no overflow for p = −50 and tiny inputs);
+the bounds are proved for utility ≥ y − ROUNDING, so that a utility computed in floating point (a few ulps off)
+can never show a leaf outside its interval; soundness is claimed and tested to 1e-9 on the leaf.
+
+`need` is the inverse: the least level that guarantees one leaf a value, computed as the best utility of an input
+that violates it (exact, not a search over y, when no leaf is used both ways).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Iterable, Mapping, Sequence
 
@@ -52,6 +56,8 @@ _NUDGE = 1e-9
 # A piece is excluded only if the utility's upper bound misses y by more than rounding could explain.
 _EXCLUDE_MARGIN = 1e-13
 _MAX_ROUNDS = 50
+# Disjunctive guarantees list what each alternative implies up to this many alternatives.
+_MAX_BRANCHES = 32
 
 
 class Infeasible(Exception):
@@ -385,10 +391,28 @@ class _Graph:
                 lo[nid], hi[nid] = lo[kids[0]], hi[kids[0]]
         return lo, hi
 
-    def value(self, x: Sequence[float], root: int | None = None) -> float:
-        box = [(v, v) for v in x]
-        lo, _ = self.ranges(box)
-        return lo[self.roots[0] if root is None else root]
+    def value(self, x: Sequence[float]) -> float:
+        """The utility at one input (the same arithmetic as `ranges`, one value per node)."""
+        val = [0.0] * len(self.kind)
+        for nid in self.order:
+            kind, param, kids = self.kind[nid], self.param[nid], self.children[nid]
+            if kind == "leaf":
+                val[nid] = x[int(param)]
+            elif kind == "const":
+                val[nid] = param
+            elif kind == "and":
+                val[nid] = power_mean(param, [val[k] for k in kids])
+            elif kind == "or":
+                val[nid] = 1.0 - power_mean(param, [1.0 - val[k] for k in kids])
+            elif kind == "not":
+                val[nid] = 1.0 - val[kids[0]]
+            elif kind == "offset":
+                val[nid] = _offset(val[kids[0]], param)
+            elif kind == "emph":
+                val[nid] = val[kids[0]] ** param
+            else:
+                val[nid] = val[kids[0]]
+        return val[self.roots[0]]
 
     def upper(self, box: Sequence[tuple[float, float]]) -> float:
         return self.ranges(box)[1][self.roots[0]]
@@ -434,8 +458,7 @@ class _Graph:
                 continue  # already implied by the operands' ranges: nothing to pass down
             kind, param, kids = self.kind[nid], self.param[nid], self.children[nid]
             if kind in ("and", "or"):
-                for i, kid in enumerate(kids):
-                    a, b = self._mean_operand(kind, param, kids, i, L, H, lo, hi)
+                for kid, (a, b) in zip(kids, _mean_operands(kind, param, kids, L, H, lo, hi)):
                     require(kid, a, b)
             elif kind == "not":
                 require(kids[0], 1.0 - H, 1.0 - L)
@@ -458,17 +481,81 @@ class _Graph:
             new_box[index] = (a, b)
         return new_box, (req_lo, req_hi), (lo, hi)
 
-    @staticmethod
-    def _mean_operand(kind, p, kids, i, L, H, lo, hi) -> tuple[float, float]:
-        """The interval operand i must lie in for the mean to lie in [L, H], siblings within their ranges."""
-        others = [k for j, k in enumerate(kids) if j != i]
-        if kind == "and":
-            # Lower: the siblings at their largest leave operand i the least to do; upper: at their smallest.
-            return least_reaching(p, L, [hi[k] for k in others]), greatest_within(p, H, [lo[k] for k in others])
-        # ∨ = ¬(∧ of ¬): on z = 1 − operand the mean must lie in [1 − H, 1 − L]; sibling z ∈ [1 − hi, 1 − lo].
-        za = least_reaching(p, 1.0 - H, [1.0 - lo[k] for k in others])
-        zb = greatest_within(p, 1.0 - L, [1.0 - hi[k] for k in others])
-        return 1.0 - zb, 1.0 - za
+
+
+def _mean_operands(kind, p, kids, L, H, lo, hi) -> list[tuple[float, float]]:
+    """The interval each operand must lie in for the mean to lie in [L, H], its siblings within their ranges."""
+    if kind == "and":
+        # Lower: the siblings at their largest leave an operand the least to do; upper: at their smallest.
+        lows = solve_each(p, L, [hi[k] for k in kids], "least")
+        highs = solve_each(p, H, [lo[k] for k in kids], "greatest")
+        return list(zip(lows, highs))
+    # ∨ = ¬(∧ of ¬): on z = 1 − operand the mean must lie in [1 − H, 1 − L]; sibling z ∈ [1 − hi, 1 − lo].
+    z_lows = solve_each(p, 1.0 - H, [1.0 - lo[k] for k in kids], "least")
+    z_highs = solve_each(p, 1.0 - L, [1.0 - hi[k] for k in kids], "greatest")
+    return [(1.0 - zb, 1.0 - za) for za, zb in zip(z_lows, z_highs)]
+
+
+def _logaddexp(a: float, b: float) -> float:
+    if a == -INF:
+        return b
+    if b == -INF:
+        return a
+    top = max(a, b)
+    return top + math.log1p(math.exp(-abs(a - b)))
+
+
+def solve_each(p: float, target: float, values: Sequence[float], mode: str) -> list[float]:
+    """For every i, `least_reaching` (mode "least") or `greatest_within` ("greatest") of p and target with the
+    siblings `values` without values[i] — in O(n), so a 1000-element vector costs no more than it must."""
+    n = len(values)
+    if mode == "least" and target <= 0.0:
+        return [-INF] * n
+    if mode == "greatest" and target >= 1.0:
+        return [INF] * n
+    if p == -INF:
+        pre, suf = [INF] * (n + 1), [INF] * (n + 1)
+        for i, v in enumerate(values):
+            pre[i + 1] = min(pre[i], v)
+        for i in range(n - 1, -1, -1):
+            suf[i] = min(suf[i + 1], values[i])
+        others = [min(pre[i], suf[i + 1]) for i in range(n)]
+        if mode == "least":
+            return [target if m >= target else INF for m in others]
+        return [INF if m <= target else target for m in others]
+    zeros = sum(1 for v in values if v <= 0.0)
+    out = []
+    if p == 0:
+        logs = [math.log(v) if v > 0.0 else 0.0 for v in values]
+        total = math.fsum(logs)
+        for v, log_v in zip(values, logs):
+            if zeros - (v <= 0.0) > 0:
+                out.append(INF)  # a sibling at 0 holds the mean at 0 (least: unreachable; greatest: no bound)
+            elif mode == "greatest" and target <= 0.0:
+                out.append(0.0)
+            else:
+                out.append(_exp(n * math.log(target) - (total - log_v)))
+        return out
+    # p < 0: Σ_{j≠i} v_j^p as a log-sum-exp of p·log v_j from both ends, so no power overflows.
+    exps = [p * math.log(v) if v > 0.0 else INF for v in values]
+    pre, suf = [-INF] * (n + 1), [-INF] * (n + 1)
+    for i, a in enumerate(exps):
+        pre[i + 1] = _logaddexp(pre[i], a)
+    for i in range(n - 1, -1, -1):
+        suf[i] = _logaddexp(suf[i + 1], exps[i])
+    for i, v in enumerate(values):
+        if zeros - (v <= 0.0) > 0:
+            out.append(INF)
+            continue
+        if mode == "greatest" and target <= 0.0:
+            out.append(0.0)
+            continue
+        rest = _logaddexp(pre[i], suf[i + 1])
+        a0 = p * math.log(target)
+        top = max(a0, rest)
+        inner = n * math.exp(a0 - top) - (math.exp(rest - top) if rest > -INF else 0.0)
+        out.append(INF if inner <= 0.0 else _exp((top + math.log(inner)) / p))
+    return out
 
 
 def _kids(node) -> tuple:
@@ -567,6 +654,9 @@ class _Analysis:
             frozenset(pol[self.graph.leaf_node[i]]) if i in self.graph.leaf_node else frozenset()
             for i in range(len(self.leaves))
         ]
+        self._start = None
+        if any(len(p) == 2 for p in self.polarity):
+            self._start = self.best_point(-1, 0.0)
 
     # ------------------------------------------------------------------ fixpoint
     def fixpoint(self, box, y, extra=MappingProxyType({})):
@@ -579,25 +669,23 @@ class _Analysis:
         return box, req, rng
 
     # ------------------------------------------------------------------ witnesses
-    def best_point(self, i: int, t: float, fixed: Mapping[int, float] = MappingProxyType({})) -> list[float]:
-        """Leaf i at t (and `fixed` leaves at theirs), every other leaf where it maximises the utility."""
-        x = []
-        mixed = []
-        for j, (a, b) in enumerate(self.domain):
-            pol = self.polarity[j]
-            if j == i:
-                x.append(t)
-            elif j in fixed:
-                x.append(fixed[j])
-            elif pol == {-1}:
-                x.append(a)
-            else:
-                x.append(b)
-                if len(pol) == 2:
-                    mixed.append(j)
+    def best_point(self, i: int, t: float, enough: float = INF) -> list[float]:
+        """Leaf i at t, every other leaf where it maximises the utility (i = −1: no leaf fixed).
+
+        The search for leaves used both ways stops early when the best input overall, with leaf i at t, already
+        reaches utility `enough`.
+        """
+        x = [a if pol == {-1} else b for (a, b), pol in zip(self.domain, self.polarity)]
+        mixed = [j for j, pol in enumerate(self.polarity) if len(pol) == 2 and j != i]
+        if mixed and self._start is not None:
+            x = list(self._start)  # the best input overall: usually the best for the mixed leaves here too
+        if i >= 0:
+            x[i] = t
+        if mixed and i >= 0 and self.graph.value(x) >= enough:
+            return x
         # A leaf used both under ¬ and not has no best corner: coordinate ascent, each step a grid then a
         # golden-section search around the best grid point.
-        for _ in range(2 if mixed else 0):
+        for _ in range(2 if len(mixed) > 1 else 1):
             for j in mixed:
                 a, b = self.domain[j]
 
@@ -619,7 +707,7 @@ class _Analysis:
         for k, v in enumerate(candidates):
             lo, hi = self.domain[i]
             v = min(max(v, lo), hi)
-            points = [self.best_point(i, v)]
+            points = [self.best_point(i, v, enough=y - TOLERANCE)]
             if hint is not None:
                 hinted = list(hint)
                 hinted[i] = v
@@ -748,16 +836,21 @@ def _maximise(f, a: float, b: float) -> float:
     best_v, best_f = grid[k], values[k]
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, 20)]
     ratio = (math.sqrt(5) - 1) / 2
-    for _ in range(40):
-        c, d = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-        fc, fd = f(c), f(d)
-        for v, fv in ((c, fc), (d, fd)):
-            if fv > best_f:
-                best_v, best_f = v, fv
+    c, d = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    fc, fd = f(c), f(d)
+    for _ in range(36):  # each step keeps 0.618 of the bracket: 36 steps reach 3e-9 of the grid's 0.1
+        if fc > best_f:
+            best_v, best_f = c, fc
+        if fd > best_f:
+            best_v, best_f = d, fd
         if fc >= fd:
-            hi = d
+            hi, d, fd = d, c, fc
+            c = hi - ratio * (hi - lo)
+            fc = f(c)
         else:
-            lo = c
+            lo, c, fc = c, d, fd
+            d = lo + ratio * (hi - lo)
+            fd = f(d)
     return best_v
 
 
@@ -879,7 +972,8 @@ def _guarantees(analysis: _Analysis, box, y, req, rng) -> list[Guarantee]:
         if len(alive) < 2:
             continue  # a single alternative is a plain bound, and the leaf bounds already carry it
         branches = []
-        for k in alive:
+        # Past a few dozen alternatives, what each implies is more noise than help (and a fixpoint each).
+        for k in alive if len(alive) <= _MAX_BRANCHES else ():
             try:
                 branch_box, _, _ = analysis.fixpoint(list(box), y, extra(k))
             except Infeasible:

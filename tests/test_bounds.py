@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import fplc
-from fplc.bounds import ROUNDING, TOLERANCE, minimum_fulfillment_bound, need
+from fplc.bounds import ROUNDING, TOLERANCE, greatest_within, least_reaching, minimum_fulfillment_bound, need, solve_each
 
 import reference
 from strategies import specs
@@ -71,6 +71,14 @@ def test_theorem_limits_p_zero_and_minus_infinity():
     assert math.isclose(minimum_fulfillment_bound(-500.0, 3, 0.9), 0.9, rel_tol=1e-2)
 
 
+def test_no_overflow_for_very_negative_p():
+    # y^p = 1e350 overflows a double; the log-space closed form does not: (2y^p − 1)^(1/p) ≈ y · 2^(1/p).
+    y = 1e-7
+    assert math.isclose(minimum_fulfillment_bound(-50.0, 2, y), y * 2 ** (-1 / 50), rel_tol=1e-9)
+    b = fplc.loads("fulfillment a, b\nutility = a ∧^-50 b").bound(y)["a"]
+    assert math.isclose(b.min, y * 2 ** (-1 / 50), rel_tol=1e-6) and b.tight_min
+
+
 def test_worked_example_corrected():
     """The paper: n = 2, p = −2, y = 0.9 "guarantees each objective at least 0.38". The formula says 0.8250."""
     exact = (2 * (0.9**-2 - 1) + 1) ** (-1 / 2)
@@ -85,6 +93,18 @@ def test_worked_example_corrected():
     assert round(paper_bound(-2, 2, 0.5), 2) == 0.38
     # And 0.38 is far from the truth at 0.9: a = 0.5, b = 1 is a mean of 0.63, nowhere near 0.9.
     assert float(utility(spec, [0.5, 1.0])) < 0.9
+
+
+@FAST
+@given(P_ANY, st.lists(st.one_of(st.floats(0.0, 1.0), st.sampled_from([0.0, 1.0, 1e-30])), min_size=1, max_size=7),
+       st.one_of(st.floats(0.0, 1.0), st.sampled_from([0.0, 1.0, -math.inf, math.inf])))
+def test_all_operands_at_once_match_one_at_a_time(p, values, target):
+    """The O(n) prefix/suffix solver agrees with solving for each operand with its siblings listed."""
+    for mode, one in (("least", least_reaching), ("greatest", greatest_within)):
+        each = solve_each(p, target, values, mode)
+        for i, got in enumerate(each):
+            want = one(p, target, values[:i] + values[i + 1 :])
+            assert got == want or math.isclose(got, want, rel_tol=1e-9), (mode, i, got, want)
 
 
 # ---------------------------------------------------------------------------------------------- tightness

@@ -162,6 +162,8 @@ def _explain(spec, result) -> list[str]:
             shown = _round_out(value, "down" if side == "≥" else "up", 6)
             lines.append(f"  {leaf} {side} {shown:.6f}: {inputs}{rest} → utility {w.utility:.6f}  ({verdict})")
     for g in result.guarantees:
+        if not g.branches:
+            continue
         lines.append(f"  {g.describe()}: the alternatives imply")
         for operand, branch in zip(g.operands, g.branches):
             implied = ", ".join(f"{k} ∈ [{lo:.4f}, {hi:.4f}]" for k, (lo, hi) in branch.items()) or "nothing more"
