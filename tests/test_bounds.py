@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import fplc
+import fplc.bounds
 from fplc.bounds import ROUNDING, TOLERANCE, greatest_within, least_reaching, minimum_fulfillment_bound, need, solve_each
 
 import reference
@@ -179,6 +180,16 @@ def test_let_intervals_are_reported():
     low, high = result.nodes["both"]
     assert math.isclose(low, 0.9, abs_tol=2 * ROUNDING) and high == 1.0
     assert math.isclose(result["a"].min, minimum_fulfillment_bound(-2.0, 2, 0.9), rel_tol=1e-12)
+
+
+def test_domain_limits_leaves_like_a_known_sibling():
+    # A leaf that can only reach 0.95 acts as the constant 0.95 would for its sibling's lower bound.
+    spec = fplc.loads("fulfillment a, b\nutility = a ∧^-1 b")
+    result = fplc.bounds.analyse(spec, 0.9, domain={"b": (0.0, 0.95)})
+    assert math.isclose(result["a"].min, 1 / (2 / 0.9 - 1 / 0.95), rel_tol=1e-12) and result["a"].tight_min
+    assert result["b"].max == 0.95
+    with pytest.raises(ValueError):
+        fplc.bounds.analyse(spec, 0.9, domain={"zz": (0.0, 1.0)})
 
 
 def test_infeasible_level():

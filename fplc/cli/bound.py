@@ -77,6 +77,9 @@ def _parse_need(spec, text: str) -> list[tuple[str, str, float]]:
         leaves = [name]
     elif name in spec.fulfillments:  # a whole vector: ask for every element
         leaves = list(spec.fulfillments[name].leaf_names)
+    elif name.split("[")[0] in spec.fulfillments:
+        info = spec.fulfillments[name.split("[")[0]]
+        raise usage_error(f"--need {name}: `{info.name}` has {info.count} element(s), indices 0 to {info.count - 1}")
     else:
         known = ", ".join(spec.fulfillments) or "none"
         raise usage_error(f"--need {name}: {spec.filename} has no fulfillment `{name}` (it has: {known})")
