@@ -23,13 +23,11 @@ not live (up to the env's time limit) count as zero fulfillment.
 from __future__ import annotations
 
 import csv
-import io
 import json
-import math
 import os
 import signal
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -174,8 +172,12 @@ class Trainer:
         self.episode = EpisodeStats(r_sum=np.zeros(len(spec.leaves)))
         self.need_reset = False
         self._stop = False
+        self._checkpoint_due = False  # an evaluation happened; save at the next episode end
+        self._file = None
         self._writer = None
         self._tb = None
+        self._started = time.perf_counter()  # reset by run(); for the rate and wall-time columns
+        self._start_step = 0
 
     # ------------------------------------------------------------------ one env step
     def collect(self) -> bool:
@@ -312,12 +314,13 @@ class Trainer:
         self._write_row("train", values)
 
     def wall_time(self) -> float:
-        return self.elapsed + (time.perf_counter() - self._started if hasattr(self, "_started") else 0.0)
+        """Seconds of training so far, earlier processes of a resumed run included."""
+        return self.elapsed + (time.perf_counter() - self._started)
 
     def rate(self) -> float:
-        run_steps = self.step - getattr(self, "_start_step", 0)
-        seconds = time.perf_counter() - getattr(self, "_started", time.perf_counter())
-        return run_steps / seconds if seconds > 0 else 0.0
+        """Env steps per second in this process (warm-up and evaluations included)."""
+        seconds = time.perf_counter() - self._started
+        return (self.step - self._start_step) / seconds if seconds > 0 else 0.0
 
     # ------------------------------------------------------------------ checkpoints
     def state(self) -> dict:
@@ -406,7 +409,7 @@ class Trainer:
                 if options.eval_every > 0 and self.step % options.eval_every == 0 and self.step < options.steps:
                     self.evaluate()
                     self._checkpoint_due = True
-                if ended and getattr(self, "_checkpoint_due", False):
+                if ended and self._checkpoint_due:
                     self.save()  # at an episode boundary, so a resume is exact for every env
                     self._checkpoint_due = False
                 if progress is not None and time.perf_counter() >= next_report:
@@ -426,7 +429,7 @@ class Trainer:
                         self.last_fulfillment, self.last_return, self.last_eval)
 
     def _close_logs(self) -> None:
-        if getattr(self, "_file", None) is not None:
+        if self._file is not None:
             self._file.close()
             self._file = None
         if self._tb is not None:
@@ -517,6 +520,8 @@ def rollout(run_dir: str | Path, episodes: int = 5, video: str | None = None, se
     spec = fplc.loads((run_dir / "spec.fpl").read_text(encoding="utf-8"), name=str(run_dir / "spec.fpl"))
     config = BPGConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()})
     fns = SpecFunctions(spec, training=None)
+    if video:
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # pygame renders off-screen; no display needed
     env = adapters.make(adapters.resolve_id(options.env_id)[0], render_mode="rgb_array" if video else None)
     n_objectives = 1 if options.no_fpl else len(spec.leaves)
     agent = Agent(env.obs_dim, env.act_dim, n_objectives, env.action_low, env.action_high, config)

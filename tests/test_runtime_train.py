@@ -190,3 +190,10 @@ def test_cli_ctrl_c_saves_and_resumes(tmp_path):
     assert 0 < state["step"] < 100000
     resumed, csv_bytes = training.resume(run_dir, steps=state["step"] + 50)
     assert resumed.run(resume_bytes=csv_bytes) == "done" and resumed.step == state["step"] + 50
+
+
+def test_check_with_env_uses_the_adapters():
+    code, stderr = _in_process("check", str(ROOT / "specs" / "hopper.fpl"), "--env", "Pendulum-v1")
+    assert code == 1 and "'body_velocity' is not provided by Pendulum-v1" in stderr
+    code, _ = _in_process("check", str(ROOT / "specs" / "hopper.fpl"), "--env", "Hopper-v4")
+    assert code == 0
