@@ -187,8 +187,9 @@ class BoundResult:
 class NeedResult:
     """The smallest utility level y that guarantees `leaf relation value` (relation "≥" or "≤").
 
-    y is the largest utility any input violating the requirement can reach (the leaf at `value` included), so
-    utility ≥ y guarantees it — or, when `strict`, only utility > y does (the utility is flat in the leaf there).
+    y is the largest utility any input violating the requirement can reach (the leaf at `value` included), plus
+    the bounds' rounding margin ROUNDING, so utility ≥ y guarantees it — or, when `strict`, only utility > y does
+    (the utility is flat in the leaf there).
     `method`: "exact" (no leaf used both under ¬ and not: the utility of the witness with the leaf at `value`),
     "search" (branch and bound; y is an upper bound within `gap` of the true level), "top" (only the largest
     utility the spec reaches guarantees it), "trivial" (every level does: y = 0) or "impossible" (no level
@@ -1050,8 +1051,12 @@ def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain
     strict = abs(point[i] - value) > 1e-7 or (
         region[i][0] <= inside[i] <= region[i][1] and analysis.graph.value(inside) >= y
     )
+    # The forward bounds are proved for utility ≥ y − ROUNDING; the level that makes them show the requirement
+    # is the violators' best plus that margin.
+    level = min(1.0, y + ROUNDING)
     return NeedResult(
-        leaf, relation, value, y, "exact" if exact else "search", gap=y - y_low, strict=strict, bound_at_y=bound(y)
+        leaf, relation, value, level, "exact" if exact else "search", gap=y - y_low, strict=strict,
+        bound_at_y=bound(level),
     )
 
 

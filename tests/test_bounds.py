@@ -102,6 +102,8 @@ def test_worked_example_corrected():
 def test_all_operands_at_once_match_one_at_a_time(p, values, target):
     """The O(n) prefix/suffix solver agrees with solving for each operand with its siblings listed."""
     for mode, one in (("least", least_reaching), ("greatest", greatest_within)):
+        if target == (math.inf if mode == "least" else -math.inf):
+            continue  # requirements are lower bounds ≤ 1 (or none, −inf) and upper bounds ≥ 0 (or none, +inf)
         each = solve_each(p, target, values, mode)
         for i, got in enumerate(each):
             want = one(p, target, values[:i] + values[i + 1 :])
@@ -284,7 +286,8 @@ def test_need_inverts_the_bound_exactly(p, n, value):
     answer = need(spec, "v[0]", value)
     assert answer.method == "exact"
     # The witness with v[0] = value and the others at 1 is the inverse: M_p(value, 1, …, 1).
-    assert math.isclose(answer.y, reference.power_mean([value] + [1.0] * (n - 1), p), rel_tol=1e-12)
+    # (plus the bounds' rounding margin, so that the forward analysis shows it too).
+    assert math.isclose(answer.y, reference.power_mean([value] + [1.0] * (n - 1), p) + ROUNDING, rel_tol=1e-12)
     assert spec.bound(answer.y)["v[0]"].min >= value - 1e-9
     if answer.y > 1e-6:
         assert spec.bound(answer.y * (1 - 1e-6))["v[0]"].min < value
@@ -337,7 +340,7 @@ def test_need_cases():
     assert answer.method == "search" and 0.42 - 1e-12 <= answer.y <= 0.42 + 1e-8  # M_-1(0.3, 0.7) = 0.42
     # Flat in a: a ∈ [0.5, 0.79] all give 0.5, so only utility > 0.5 forces a ≥ 0.6 (then a³ > 0.5).
     flat = need(fplc.loads("fulfillment a\nutility = (a ∧^-inf 0.5) ∨^-inf a^3"), "a", 0.6)
-    assert flat.y == 0.5 and flat.strict
+    assert math.isclose(flat.y, 0.5, abs_tol=2 * ROUNDING) and flat.strict
     negated = need(fplc.loads("fulfillment a, b\nutility = ¬a ∧ b"), "a", 0.2, "≤")
     assert math.isclose(negated.y, math.sqrt(0.8), rel_tol=1e-12) and negated.method == "exact"
 
@@ -486,3 +489,13 @@ def test_docs_python_examples():
     failures, tried = doctest.testfile(str(DOC.resolve()), module_relative=False, globs={"fplc": fplc},
                                        optionflags=doctest.ELLIPSIS)
     assert tried >= 3 and failures == 0
+
+
+def test_docs_quote_the_committed_benchmark():
+    page = DOC.read_text(encoding="utf-8")
+    result = json.loads(Path("benchmarks/results/bound_soundness.json").read_text())
+    assert result["violations"] == 0 and result["feasible_cases"] >= 10**5
+    quoted = (f"{result['cases']} cases, {result['feasible_cases']} of them with utility ≥ y,\n  "
+              f"{result['violations']} violations; of {result['bounds']['total']} bounds, {result['bounds']['tight']} "
+              f"tight")
+    assert quoted in page and f"and {result['bounds']['conservative']}\n  conservative" in page
