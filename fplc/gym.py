@@ -1,16 +1,17 @@
 """FPL rewards for any Gymnasium env, so any RL library (stable-baselines3, CleanRL, ...) can train on a spec.
 
     import gymnasium as gym
+    import numpy as np
     from fplc.gym import FulfillmentWrapper, ScalarizedWrapper
 
     env = FulfillmentWrapper(gym.make("Pendulum-v1"), "specs/pendulum.fpl")
     obs, info = env.reset(seed=0)
-    obs, r, terminated, truncated, info = env.step(env.action_space.sample())
-    r                          # array([0.27, 0.61], dtype=float32): the fulfillments, in spec.leaves order
-    info["fulfillments"]       # {'angle': 0.27, 'actuation': 0.61}
-    info["env_reward"]         # -7.3: the env's own reward, untouched
+    obs, r, terminated, truncated, info = env.step(np.array([1.0], dtype=np.float32))
+    r                          # array([0.7219668, 0.5], dtype=float32): the fulfillments, in spec.leaves order
+    info["fulfillments"]       # {'angle': 0.7219668124188472, 'actuation': 0.5}
+    info["env_reward"]         # -0.7627553093214321: the env's own reward, untouched
 
-    env = ScalarizedWrapper(gym.make("Pendulum-v1"), "specs/pendulum.fpl")   # reward = u(r), a float
+    env = ScalarizedWrapper(gym.make("Pendulum-v1"), "specs/pendulum.fpl")   # reward = u(r) = 0.5105076… here
 
 `FulfillmentWrapper` follows the MO-Gymnasium convention: the reward is an `np.ndarray` (float32) and the
 wrapper has a `reward_space` (a Box in [0, 1]^n), so multi-objective libraries built on MO-Gymnasium accept it.

@@ -135,3 +135,15 @@ def test_observation_wrappers_must_come_outside():
     inner = gym.wrappers.RescaleObservation(gym.make("MountainCarContinuous-v0"), -1.0, 1.0)
     with pytest.raises(ValueError, match="before any wrapper that changes observations"):
         FulfillmentWrapper(inner, "specs/pendulum.fpl")
+
+
+def test_the_module_docstring_example_prints_what_it_says():
+    env = FulfillmentWrapper(gym.make("Pendulum-v1"), PENDULUM)
+    env.reset(seed=0)
+    _, r, _, _, info = env.step(np.array([1.0], dtype=np.float32))
+    np.testing.assert_array_equal(r, np.array([0.7219668, 0.5], dtype=np.float32))
+    assert info["fulfillments"] == {"angle": pytest.approx(0.7219668124188472), "actuation": 0.5}
+    assert info["env_reward"] == pytest.approx(-0.7627553093214321)
+    env = ScalarizedWrapper(gym.make("Pendulum-v1"), PENDULUM)
+    env.reset(seed=0)
+    assert env.step(np.array([1.0], dtype=np.float32))[1] == pytest.approx(0.5105076, abs=1e-7)
