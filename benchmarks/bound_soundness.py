@@ -130,7 +130,7 @@ def run(specs: int, inputs: int, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     totals = dict(cases=0, feasible_cases=0, leaf_checks=0, violations=0, infeasible_specs=0)
     worst_margin = math.inf
-    bound_counts = dict(total=0, tight=0, conservative=0)
+    bound_counts = dict(total=0, tight=0, conservative=0, conservative_with_no_leaf_used_both_ways=0)
     slack = {"tight": [], "conservative": []}
     examples = []
     analysis_seconds = 0.0
@@ -177,11 +177,14 @@ def run(specs: int, inputs: int, seed: int) -> dict:
         # Slack is measured on the inputs within the tolerance of y, the same terms the tight flag is claimed in
         # (a witness whose utility is y − 1e-12 is below y in floating point, yet attains the bound).
         near = x[u >= y - TOLERANCE]
+        monotone = all(len(p) < 2 for p in polarity(spec))
         for i, leaf in enumerate(spec.leaves):
             bound = result.leaves[leaf]
             for side, tight in (("min", bound.tight_min), ("max", bound.tight_max)):
                 bound_counts["total"] += 1
                 bound_counts["tight" if tight else "conservative"] += 1
+                if monotone and not tight:
+                    bound_counts["conservative_with_no_leaf_used_both_ways"] += 1
                 if len(near):
                     gap = (near[:, i].min() - lo[i]) if side == "min" else (hi[i] - near[:, i].max())
                     slack["tight" if tight else "conservative"].append(float(gap))
@@ -195,7 +198,7 @@ def run(specs: int, inputs: int, seed: int) -> dict:
                 "max": float(v.max())}
 
     return {
-        "command": "python benchmarks/bound_soundness.py " + " ".join(sys.argv[1:]),
+        "command": " ".join(["python benchmarks/bound_soundness.py", *sys.argv[1:]]),
         "seed": seed,
         "specs": specs,
         "inputs_per_spec": inputs,

@@ -64,6 +64,18 @@ def test_paper_formula_and_its_explicit_minimum(p, n, y):
     assert math.isclose(reference.power_mean([1.0] * (n - 1) + [bound], p), y, rel_tol=1e-9)
 
 
+@FAST
+@given(st.floats(0.1, 5.0), st.lists(st.floats(0.0, 1.0), min_size=2, max_size=6))
+def test_theorem_for_positive_p_needs_the_radicand_read_as_zero(p, f):
+    """Outside FPL (p > 0) the theorem holds with a negative radicand read as 0 — and it does go negative."""
+    n = len(f)
+    y = (sum(x**p for x in f) / n) ** (1 / p)
+    radicand = n * (y**p - 1) + 1
+    # In powers (x ↦ x^p is increasing for p > 0), so rounding in the radicand is not blown up by the root.
+    assert min(f) ** p >= min(radicand, 1.0) - 1e-12
+    assert 2 * (0.5**2 - 1) + 1 < 0  # n = 2, p = 2, y = 0.5: no real root at all
+
+
 def test_theorem_limits_p_zero_and_minus_infinity():
     # p = 0 is outside the printed formula (1/p); its limit is y^n. p = −inf (the minimum) gives y itself.
     assert math.isclose(minimum_fulfillment_bound(0.0, 3, 0.9), 0.9**3, rel_tol=1e-12)
@@ -266,6 +278,21 @@ def test_tight_flags_are_certified_by_the_reference_evaluator(text, y):
                 assert u >= y - TOLERANCE and abs(w.leaves[leaf] - bound) <= 1e-9
             else:
                 assert u < y - TOLERANCE
+
+
+@FAST
+@given(specs(max_leaves=4), LEVEL)
+def test_with_no_leaf_used_both_ways_every_bound_is_tight(text, y):
+    """The utility is then monotone in every leaf, so propagation is exact: every witness attains its bound."""
+    from fplc.bounds import _Graph
+
+    spec = fplc.loads(text)
+    graph = _Graph([spec.utility], len(spec.leaves))
+    polarity = graph.polarities()
+    assume(all(len(polarity[graph.leaf_node[i]]) < 2 for i in graph.leaf_node))
+    result = spec.bound(y)
+    assume(result.feasible)
+    assert result.tight
 
 
 @FAST
@@ -499,3 +526,5 @@ def test_docs_quote_the_committed_benchmark():
               f"{result['violations']} violations; of {result['bounds']['total']} bounds, {result['bounds']['tight']} "
               f"tight")
     assert quoted in page and f"and {result['bounds']['conservative']}\n  conservative" in page
+    assert "the specs with leaves used both ways" in page
+    assert result["bounds"]["conservative_with_no_leaf_used_both_ways"] == 0
