@@ -96,17 +96,26 @@ def mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def mlp_forward(linears: list[nn.Linear], x: torch.Tensor) -> torch.Tensor:
+    """The MLP without a module call per layer: with one thread, nn.Module's per-call machinery (hooks, dispatch)
+    cost about as much as the small layers' arithmetic."""
+    for layer in linears[:-1]:
+        x = F.relu(F.linear(x, layer.weight, layer.bias))
+    return F.linear(x, linears[-1].weight, linears[-1].bias)
+
+
 class Actor(nn.Module):
     """π(s) ∈ [-1, 1]^m (tanh); `scale`/`bias` map it onto the env's action box and travel with the weights."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], low: np.ndarray, high: np.ndarray):
         super().__init__()
         self.net = mlp([obs_dim, *hidden, act_dim])
+        self.linears = [m for m in self.net if isinstance(m, nn.Linear)]
         self.register_buffer("scale", torch.as_tensor((high - low) / 2.0, dtype=torch.float32))
         self.register_buffer("bias", torch.as_tensor((high + low) / 2.0, dtype=torch.float32))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs))
+        return torch.tanh(mlp_forward(self.linears, obs))
 
     def to_env(self, action: torch.Tensor) -> torch.Tensor:
         return action * self.scale + self.bias
@@ -118,10 +127,11 @@ class Critic(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, n_objectives: int, hidden: tuple[int, ...], head: str):
         super().__init__()
         self.net = mlp([obs_dim + act_dim, *hidden, n_objectives])
+        self.linears = [m for m in self.net if isinstance(m, nn.Linear)]
         self.head = head
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        out = self.net(torch.cat([obs, action], dim=-1))
+        out = mlp_forward(self.linears, torch.cat([obs, action], dim=-1))
         return torch.sigmoid(out) if self.head == "sigmoid" else out
 
 
@@ -138,6 +148,12 @@ class Agent(nn.Module):
         self.critic_target.load_state_dict(self.critic.state_dict())
         for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
             p.requires_grad_(False)
+        # Fixed lists: load_state_dict copies into these same tensors, and walking the modules on every update
+        # (as .parameters() does) was a measurable share of an update.
+        self.actor_params = list(self.actor.parameters())
+        self.critic_params = list(self.critic.parameters())
+        self.actor_target_params = list(self.actor_target.parameters())
+        self.critic_target_params = list(self.critic_target.parameters())
         # The fused kernel does Adam's elementwise work in one pass; with the per-tensor loop it was ~30 % of an
         # update (the critic has 120k weights).
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
@@ -166,7 +182,7 @@ def act(actor: Actor, obs: np.ndarray, noise_std: float = 0.0, generator: torch.
     it was — perturbing in place and subtracting the noise again would not restore float32 weights exactly.
     """
     x = torch.as_tensor(obs, dtype=torch.float32)
-    linears = [m for m in actor.net if isinstance(m, nn.Linear)]
+    linears = actor.linears
     for i, layer in enumerate(linears):
         weight, bias = layer.weight, layer.bias
         if noise_std > 0.0:
@@ -220,23 +236,20 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> d
     config = agent.config
     loss_c, metrics = critic_loss(agent, batch, config)
     agent.critic_opt.zero_grad(set_to_none=True)
-    loss_c.backward()
-    nn.utils.clip_grad_norm_(agent.critic.parameters(), config.max_grad_norm)
+    loss_c.backward(inputs=agent.critic_params)
+    nn.utils.clip_grad_norm_(agent.critic_params, config.max_grad_norm)
     agent.critic_opt.step()
 
-    # The actor's gradient flows through the critic to the action; the critic's own weights need none.
-    for p in agent.critic.parameters():
-        p.requires_grad_(False)
     loss_a, actor_metrics = actor_loss(agent, batch, utility)
     agent.actor_opt.zero_grad(set_to_none=True)
-    loss_a.backward()
-    for p in agent.critic.parameters():
-        p.requires_grad_(True)
-    nn.utils.clip_grad_norm_(agent.actor.parameters(), config.max_grad_norm)
+    # Only the actor's weights: the gradient flows through the critic to the action, and autograd skips the
+    # critic's weight gradients entirely (nothing is accumulated into them either).
+    loss_a.backward(inputs=agent.actor_params)
+    nn.utils.clip_grad_norm_(agent.actor_params, config.max_grad_norm)
     agent.actor_opt.step()
 
-    soft_update(agent.actor_target, agent.actor, config.polyak)
-    soft_update(agent.critic_target, agent.critic, config.polyak)
+    soft_update(agent.actor_target_params, agent.actor_params, config.polyak)
+    soft_update(agent.critic_target_params, agent.critic_params, config.polyak)
     metrics.update(actor_metrics)
     out = {}
     for name, value in metrics.items():
@@ -246,9 +259,13 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> d
 
 
 @torch.no_grad()
-def soft_update(target: nn.Module, source: nn.Module, polyak: float) -> None:
-    """target ← polyak · target + (1 − polyak) · source, for every parameter (one fused call)."""
-    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), 1.0 - polyak)
+def soft_update(target, source, polyak: float) -> None:
+    """target ← polyak · target + (1 − polyak) · source, for every parameter (one fused call).
+
+    `target` and `source` are modules or equally ordered lists of their parameters."""
+    if isinstance(target, nn.Module):
+        target, source = list(target.parameters()), list(source.parameters())
+    torch._foreach_lerp_(target, source, 1.0 - polyak)
 
 
 def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
