@@ -19,19 +19,20 @@ import re
 from .. import ir
 from .targets import Target
 
-HEADER = '''"""{name}: the FPL spec `{filename}` compiled for {target} by fplc {version}.
-
-Generated code; regenerate it with `fplc compile {filename} --target {target}` rather than editing it.
-Depends on {library} only. Numerical rules: fplc's docs/numerics.md.
+HEADER = '''"""An FPL spec compiled for {target} by fplc {version}: generated code, depends on {library} only.
 
     utility(F)             F: (..., {n}) fulfillments in LEAVES order -> (...) utility
     nodes(F)               -> dict of every let and "utility"
     fulfillments(signals)  dict of signal arrays (..., *shape) -> (..., {n}) fulfillments
 
-The spec:
-{source}
+Regenerate it with `fplc compile` rather than editing it. Numerical rules: fplc's docs/numerics.md.
 """
 '''
+
+
+def _comment(text: str) -> list[str]:
+    # The spec and its file name go into comments, where no quote or backslash in them can end a string.
+    return [("# " + line).rstrip() for line in text.split("\n")]
 
 
 def _literal(value: float) -> str:
@@ -127,11 +128,10 @@ class _Formulas:
             return min(1.0, (operand + max(delta, 0.0)) / (1.0 + delta))
         if delta == 0:
             return operand
-        if delta > 0:
-            # 1 - (1 - u)/(1 + δ) equals (u + δ)/(1 + δ) and is ≤ 1 in floating point too (it is exactly 1 at u = 1),
-            # so a ¬ above it never sees a negative value.
-            return self.temp(f"1.0 - (1.0 - {operand}) / {_literal(1.0 + delta)}", f"[·]_{delta:g}")
-        return self.temp(f"_cap1({operand} / {_literal(1.0 + delta)})", f"[·]_{delta:g}")
+        # (u + δ)/(1 + δ) is accurate for small u (1 − (1 − u)/(1 + δ) is not), but may round an ulp above 1 for
+        # u = 1, where ¬ would then see a negative value: hence the cap for δ > 0 too.
+        shifted = f"{operand} + {_literal(delta)}" if delta > 0 else operand
+        return self.temp(f"_cap1(({shifted}) / {_literal(1.0 + delta)})", f"[·]_{delta:g}")
 
     def mean(self, node: ir.Mean) -> str | float:
         operands = [self.value(o) for o in node.operands]
@@ -150,8 +150,6 @@ class _Formulas:
             args = "[" + ", ".join(self.array(o) for o in operands) + "]"
             if node.p == -math.inf:
                 call = f"_and_min({args})"
-            elif node.p == 0:
-                call = f"_and_geo({args})"
             else:
                 call = f"_and_pow({args}, {_literal(node.p)})"
             result = self.temp(call, _describe(node))
@@ -241,10 +239,11 @@ def _is_constant(node) -> bool:
 # ---------------------------------------------------------------------------------------------- the module
 def generate(spec, target: Target, version: str = "") -> str:
     n = len(spec.leaves)
-    source = "\n".join("    " + line if line.strip() else "" for line in spec.source.rstrip("\n").split("\n"))
     parts = [
-        HEADER.format(name=spec.name, filename=spec.filename, target=target.name, version=version, n=n,
-                      library=target.library, source=source),
+        HEADER.format(target=target.name, version=version, n=n, library=target.library).rstrip("\n"),
+        *_comment(f"Compiled from {spec.filename} (`fplc compile {spec.filename} --target {target.name}`):"),
+        *_comment("\n".join("    " + line for line in spec.source.rstrip("\n").split("\n"))),
+        "",
         target.runtime_source().rstrip("\n"),
         "",
         "",
@@ -291,12 +290,12 @@ def _fulfillments_function(spec, target: Target) -> list[str]:
             blocks.append(f"_given(signals, {info.name!r}, {info.size!r})")
             continue
         value = reals.expression(info.definition)
-        value = _literal(value) if isinstance(value, float) else value
-        computed = f"_computed({value})"
-        if info.definition.size is None:
-            blocks.append(f"_column({computed}, {width})")
+        if isinstance(value, float):  # a constant takes the dtype and batch shape of the other blocks
+            blocks.append(f"_constant({_literal(min(1.0, max(0.0, 0.0 if math.isnan(value) else value)))}, {width})")
+        elif info.definition.size is None:
+            blocks.append(f"_column(_computed({value}), {width})")
         else:
-            blocks.append(computed)
+            blocks.append(f"_computed({value})")
     body = reals.lines + [f"v{i} = {block}  # {name}" for i, (block, name) in enumerate(zip(blocks, spec.fulfillments))]
     body.append("return _join([" + ", ".join(f"v{i}" for i in range(len(blocks))) + "])" if blocks
                 else "raise ValueError('this spec has no fulfillments')")

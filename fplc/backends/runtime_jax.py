@@ -64,39 +64,44 @@ def _and_min_jvp(primals, tangents):
     return m, sum(t * dx for t, dx in zip(ties, dxs)) / count
 
 
-@jax.custom_jvp
-def _and_geo(xs):
-    # Mean of logs: a product of many small operands underflows long before their geometric mean does.
-    return jnp.exp(sum(jnp.log(x) for x in xs) / len(xs))
+def _mean_pow(xs, p):
+    """(M_p, log(x_i / m) for each i, c) with M_p = m·exp(c), m = min(x), c = log(mean((x/m)^p)) / p.
 
-
-@_and_geo.defjvp
-def _and_geo_jvp(primals, tangents):
-    (xs,), (dxs,) = primals, tangents
-    mean = _and_geo(xs)
-    zero, shares = _zero_weights(xs)
-    scaled = mean / len(xs)
-    weights = [jnp.where(zero, w, scaled / jnp.where(zero, 1.0, x)) for w, x in zip(shares, xs)]
-    return mean, sum(w * dx for w, dx in zip(weights, dxs))
+    For p = 0, c = mean(log(x/m)): the geometric mean as a mean of logs (a product of many small operands would
+    underflow). Every (x/m)^p lies in (0, 1], so nothing overflows even for p = -50 and x = 1e-30, and scaling by
+    m keeps the logs small, so float32 keeps its digits for tiny operands. For -1 < p < 0 the mean is taken of
+    expm1 and its log with log1p: (x/m)^p is then close to 1 and the plain form would lose digits in proportion
+    to 1/|p|. A row with a zero gets log 0 = -inf, which carries through to exp(-inf) = 0, the exact zero. A
+    subnormal m is the one case where x/m can overflow; the logs are then taken relative to the smallest normal
+    number and shifted by log(m / that), and exp(c) = M/m is applied as two halves.
+    """
+    m = _functools.reduce(jnp.minimum, xs)
+    s = jnp.maximum(m, jnp.finfo(m.dtype).tiny)
+    shift = jnp.where(m > 0, jnp.log(m / s), 0.0)  # exactly 0 unless m is subnormal
+    logs = [jnp.log(x / s) - shift for x in xs]
+    if p == 0:
+        c = sum(logs) / len(xs)
+    elif p > -1.0:
+        c = jnp.log1p(sum(jnp.expm1(p * l) for l in logs) / len(xs)) / p
+    else:
+        c = jnp.log(sum(jnp.exp(p * l) for l in logs) / len(xs)) / p
+    half = jnp.exp(0.5 * c)
+    return jnp.minimum(m * half * half, 1.0), logs, c
 
 
 @_functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def _and_pow(xs, p):
-    # Scale by the minimum m: every (x/m)^p lies in (0, 1], so nothing overflows even for p = -50 and x = 1e-30.
-    # A row with a zero operand keeps scale 1; its 0^p = inf makes the mean inf^(1/p) = 0, exactly.
-    m = _functools.reduce(jnp.minimum, xs)
-    scale = jnp.where(m > 0, m, 1.0)
-    total = sum((x / scale) ** p for x in xs)
-    return jnp.minimum(scale * (total / len(xs)) ** (1.0 / p), 1.0)
+    return _mean_pow(xs, p)[0]
 
 
 @_and_pow.defjvp
 def _and_pow_jvp(p, primals, tangents):
+    # ∂M/∂x_i = (1/n)(x_i / M)^(p-1), and log(x_i / M) = log(x_i / m) - c needs no further logarithm.
     (xs,), (dxs,) = primals, tangents
-    mean = _and_pow(xs, p)
+    mean, logs, c = _mean_pow(xs, p)
     zero, shares = _zero_weights(xs)
-    safe = jnp.where(zero, 1.0, mean)
-    weights = [jnp.where(zero, w, (x / safe) ** (p - 1.0) / len(xs)) for w, x in zip(shares, xs)]
+    weights = [jnp.where(zero, w, jnp.exp((p - 1.0) * jnp.where(zero, 0.0, l - c)) / len(xs))
+               for w, l in zip(shares, logs)]
     return mean, sum(w * dx for w, dx in zip(weights, dxs))
 
 
@@ -114,7 +119,8 @@ def _emph_jvp(k, primals, tangents):
 
 
 def _cap1(x):
-    return jnp.minimum(x, 1.0)
+    # min(x, 1) whose derivative at x = 1 is 1, as torch's clamp has it (jnp.minimum would split a tie).
+    return jnp.where(x > 1.0, 1.0, x)
 
 
 # ---------------------------------------------------------------------------------------------- signals
@@ -140,17 +146,23 @@ def _given(signals, name, size):
 
 def _computed(value):
     # A definition is NaN only for signals outside their declared ranges: it counts as not fulfilled.
-    return jnp.clip(jnp.nan_to_num(jnp.asarray(value), nan=0.0), 0.0, 1.0)
+    return jnp.clip(jnp.nan_to_num(value, nan=0.0), 0.0, 1.0)
 
 
 def _column(value, width):
-    value = jnp.asarray(value)
     return jnp.broadcast_to(value[..., None], value.shape + (width,))
 
 
+def _constant(value, width):
+    return (value, width)  # made an array by _join, in the dtype and batch shape of the other blocks
+
+
 def _join(blocks):
-    batch = jnp.broadcast_shapes(*(b.shape[:-1] for b in blocks))
-    return jnp.concatenate([jnp.broadcast_to(b, batch + b.shape[-1:]) for b in blocks], axis=-1)
+    arrays = [b for b in blocks if not isinstance(b, tuple)]
+    batch = jnp.broadcast_shapes(*(b.shape[:-1] for b in arrays))
+    dtype = jnp.result_type(*arrays) if arrays else jnp.result_type(float)
+    return jnp.concatenate([jnp.full(batch + (b[1],), b[0], dtype) if isinstance(b, tuple)
+                            else jnp.broadcast_to(b, batch + b.shape[-1:]) for b in blocks], axis=-1)
 
 
 def _minimum(a, b):

@@ -23,23 +23,28 @@ def _and_min(xs):
     return _functools.reduce(np.minimum, xs)
 
 
-def _and_geo(xs):
-    # Mean of logs: a product of many small operands underflows long before their geometric mean does.
-    # log 0 = -inf, and exp(-inf) = 0 is the exact zero the semantics asks for.
-    with np.errstate(divide="ignore"):
-        total = sum(np.log(x) for x in xs)
-    return np.exp(total / len(xs))
-
-
 def _and_pow(xs, p):
-    # Scale by the minimum m: every (x/m)^p lies in (0, 1], so nothing overflows even for p = -50 and x = 1e-30.
-    # A row with a zero operand keeps scale 1; its 0^p = inf makes the mean inf^(1/p) = 0, exactly.
+    # M_p = m·exp(c) with m = min(x) and c = log(mean((x/m)^p)) / p, or c = mean(log(x/m)) for p = 0 (the
+    # geometric mean as a mean of logs: a product of many small operands would underflow). Every (x/m)^p lies in
+    # (0, 1], so nothing overflows even for p = -50 and x = 1e-30, and scaling by m keeps the logs small, so
+    # float32 keeps its digits for tiny operands. For -1 < p < 0 the mean is taken of expm1 and its log with
+    # log1p: (x/m)^p is then close to 1 and the plain form would lose digits in proportion to 1/|p|.
+    # A row with a zero gets log 0 = -inf, which carries through to exp(-inf) = 0, the exact zero.
+    # A subnormal m is the one case where x/m can overflow; the logs are then taken relative to the smallest
+    # normal number and shifted by log(m / that), and exp(c) = M/m is applied as two halves.
     m = _functools.reduce(np.minimum, xs)
-    scale = np.where(m > 0, m, 1.0)
-    with np.errstate(divide="ignore", over="ignore"):
-        total = sum((x / scale) ** p for x in xs)
-        mean = scale * (total / len(xs)) ** (1.0 / p)
-    return np.minimum(mean, 1.0)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        s = np.maximum(m, np.finfo(np.result_type(m)).tiny)
+        shift = np.where(m > 0, np.log(m / s), 0.0)  # exactly 0 unless m is subnormal
+        logs = [np.log(x / s) - shift for x in xs]
+        if p == 0:
+            c = sum(logs) / len(xs)
+        elif p > -1.0:
+            c = np.log1p(sum(np.expm1(p * l) for l in logs) / len(xs)) / p
+        else:
+            c = np.log(sum(np.exp(p * l) for l in logs) / len(xs)) / p
+        half = np.exp(0.5 * c)
+        return np.minimum(m * half * half, 1.0)
 
 
 def _emph(u, k):
@@ -73,19 +78,24 @@ def _given(signals, name, size):
 
 def _computed(value):
     # A definition is NaN only for signals outside their declared ranges: it counts as not fulfilled.
-    value = np.asarray(value)
     return np.clip(np.nan_to_num(value, nan=0.0), 0.0, 1.0)
 
 
 def _column(value, width):
     """A scalar per batch entry as a (..., width) block (a scalar definition fills every element)."""
-    value = np.asarray(value)
     return np.broadcast_to(value[..., None], value.shape + (width,))
 
 
+def _constant(value, width):
+    return (value, width)  # made an array by _join, in the dtype and batch shape of the other blocks
+
+
 def _join(blocks):
-    batch = np.broadcast_shapes(*(b.shape[:-1] for b in blocks))
-    return np.concatenate([np.broadcast_to(b, batch + b.shape[-1:]) for b in blocks], axis=-1)
+    arrays = [b for b in blocks if not isinstance(b, tuple)]
+    batch = np.broadcast_shapes(*(b.shape[:-1] for b in arrays))
+    dtype = np.result_type(*arrays) if arrays else np.float64
+    return np.concatenate([np.full(batch + (b[1],), b[0], dtype) if isinstance(b, tuple)
+                           else np.broadcast_to(b, batch + b.shape[-1:]) for b in blocks], axis=-1)
 
 
 def _minimum(a, b):

@@ -9,8 +9,8 @@ import functools as _functools
 
 import torch
 
-_ZERO_BELOW = {dtype: torch.finfo(dtype).tiny ** 0.5 for dtype in (torch.float16, torch.bfloat16, torch.float32,
-                                                                   torch.float64)}
+_TINY = {dtype: torch.finfo(dtype).tiny for dtype in (torch.float16, torch.bfloat16, torch.float32, torch.float64)}
+_ZERO_BELOW = {dtype: tiny**0.5 for dtype, tiny in _TINY.items()}
 
 
 def _leaves(F, n):
@@ -41,7 +41,8 @@ class _Unit(torch.autograd.Function):
 
 
 def _full(F, value):
-    return F.new_full(F.shape[:-1], value)
+    # The sum over no leaves is an exact 0 that stays in F's graph, so even a constant utility can backward().
+    return F[..., :0].sum(-1) + value
 
 
 def _zero_share(xs, grad, dtype):
@@ -72,58 +73,57 @@ class _AndMin(torch.autograd.Function):
         return tuple(torch.where(t, share, 0.0) for t in ties)
 
 
-class _AndGeo(torch.autograd.Function):
-    """M_0 = exp(mean(log x)); ∂/∂x_i = M / (n x_i)."""
-
-    @staticmethod
-    def forward(*xs):
-        total = _functools.reduce(torch.add, [torch.log(x) for x in xs])
-        return torch.exp(total / len(xs))
-
-    @staticmethod
-    def setup_context(ctx, inputs, output):
-        ctx.save_for_backward(output, *inputs)
-
-    @staticmethod
-    def backward(ctx, grad):
-        mean, *xs = ctx.saved_tensors
-        zero, share, small = _zero_share(xs, grad, mean.dtype)
-        scaled = grad * mean / len(xs)
-        return tuple(torch.where(zero, torch.where(s, share, 0.0), scaled / x) for s, x in zip(small, xs))
-
-
 class _AndPow(torch.autograd.Function):
-    """M_p for finite p < 0, scaled by the minimum; ∂/∂x_i = (1/n)(x_i / M)^(p-1)."""
+    """M_p for finite p ≤ 0 as m·exp(c) (see `_mean_pow`); ∂/∂x_i = (1/n)(x_i / M)^(p-1)."""
 
     @staticmethod
-    def forward(p, *xs):
-        m = _functools.reduce(torch.minimum, xs)
-        scale = torch.where(m > 0, m, 1.0)
-        total = _functools.reduce(torch.add, [(x / scale) ** p for x in xs])
-        return (scale * (total / len(xs)) ** (1.0 / p)).clamp(max=1.0)
-
-    @staticmethod
-    def setup_context(ctx, inputs, output):
-        ctx.p = inputs[0]
-        ctx.save_for_backward(output, *inputs[1:])
+    def forward(ctx, p, *xs):
+        mean, logs, c = _mean_pow(xs, p)
+        ctx.p, ctx.n = p, len(xs)
+        ctx.save_for_backward(c, *xs, *logs)
+        return mean
 
     @staticmethod
     def backward(ctx, grad):
-        mean, *xs = ctx.saved_tensors
-        p = ctx.p
-        zero, share, small = _zero_share(xs, grad, mean.dtype)
-        scaled = grad / len(xs)
+        p, n = ctx.p, ctx.n
+        c, *saved = ctx.saved_tensors
+        xs, logs = saved[:n], saved[n:]
+        zero, share, small = _zero_share(xs, grad, grad.dtype)
+        scaled = grad / n
+        # log(x_i / M) = log(x_i / m) - c, so the derivative needs no further logarithm.
         return (None,) + tuple(
-            torch.where(zero, torch.where(s, share, 0.0), scaled * (x / mean) ** (p - 1.0)) for s, x in zip(small, xs)
+            torch.where(zero, torch.where(s, share, 0.0), scaled * torch.exp((p - 1.0) * (l - c)))
+            for s, l in zip(small, logs)
         )
+
+
+def _mean_pow(xs, p):
+    """(M_p, log(x_i / m) for each i, c) with M_p = m·exp(c), m = min(x), c = log(mean((x/m)^p)) / p.
+
+    For p = 0, c = mean(log(x/m)): the geometric mean as a mean of logs (a product of many small operands would
+    underflow). Every (x/m)^p lies in (0, 1], so nothing overflows even for p = -50 and x = 1e-30, and scaling by
+    m keeps the logs small, so float32 keeps its digits for tiny operands. For -1 < p < 0 the mean is taken of
+    expm1 and its log with log1p: (x/m)^p is then close to 1 and the plain form would lose digits in proportion
+    to 1/|p|. A row with a zero gets log 0 = -inf, which carries through to exp(-inf) = 0, the exact zero. A
+    subnormal m is the one case where x/m can overflow; the logs are then taken relative to the smallest normal
+    number and shifted by log(m / that), and exp(c) = M/m is applied as two halves.
+    """
+    m = _functools.reduce(torch.minimum, xs)
+    s = m.clamp(min=_TINY[m.dtype])
+    shift = torch.where(m > 0, torch.log(m / s), 0.0)  # exactly 0 unless m is subnormal
+    logs = [torch.log(x / s) - shift for x in xs]
+    if p == 0:
+        c = _functools.reduce(torch.add, logs) / len(xs)
+    elif p > -1.0:
+        c = torch.log1p(_functools.reduce(torch.add, [torch.expm1(p * l) for l in logs]) / len(xs)) / p
+    else:
+        c = torch.log(_functools.reduce(torch.add, [torch.exp(p * l) for l in logs]) / len(xs)) / p
+    half = torch.exp(0.5 * c)
+    return (m * half * half).clamp(max=1.0), logs, c
 
 
 def _and_min(xs):
     return _AndMin.apply(*xs)
-
-
-def _and_geo(xs):
-    return _AndGeo.apply(*xs)
 
 
 def _and_pow(xs, p):
@@ -180,24 +180,28 @@ def _given(signals, name, size):
     return value if size is not None else value[..., None]
 
 
-def _tensor(value):
-    return value if isinstance(value, torch.Tensor) else torch.tensor(value, dtype=torch.get_default_dtype())
-
-
 def _computed(value):
     # A definition is NaN only for signals outside their declared ranges: it counts as not fulfilled.
-    return torch.nan_to_num(_tensor(value), nan=0.0).clamp(0.0, 1.0)
+    return torch.nan_to_num(value, nan=0.0).clamp(0.0, 1.0)
 
 
 def _column(value, width):
-    value = _tensor(value)
     return value[..., None].expand(value.shape + (width,))
 
 
+def _constant(value, width):
+    return (value, width)  # made a tensor by _join, in the dtype and batch shape of the other blocks
+
+
 def _join(blocks):
-    batch = torch.broadcast_shapes(*(b.shape[:-1] for b in blocks))
-    dtype = _functools.reduce(torch.promote_types, [b.dtype for b in blocks])
-    return torch.cat([b.to(dtype).expand(batch + b.shape[-1:]) for b in blocks], dim=-1)
+    tensors = [b for b in blocks if not isinstance(b, tuple)]
+    batch = torch.broadcast_shapes(*(b.shape[:-1] for b in tensors))
+    if tensors:
+        dtype, device = _functools.reduce(torch.promote_types, [b.dtype for b in tensors]), tensors[0].device
+    else:
+        dtype, device = torch.get_default_dtype(), None
+    return torch.cat([torch.full(batch + (b[1],), b[0], dtype=dtype, device=device) if isinstance(b, tuple)
+                      else b.to(dtype).expand(batch + b.shape[-1:]) for b in blocks], dim=-1)
 
 
 def _minimum(a, b):

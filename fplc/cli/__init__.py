@@ -77,6 +77,7 @@ from . import fmt as _fmt  # noqa: E402,F401
 from . import bound as _bound  # noqa: E402,F401
 from . import train as _train  # noqa: E402,F401  (train, rollout)
 from . import plot as _plot  # noqa: E402,F401
+from . import compile as _compile  # noqa: E402,F401
 
 
 def main() -> None:

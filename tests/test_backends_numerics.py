@@ -1,0 +1,344 @@
+"""Each numerical rule of docs/numerics.md, tested directly on every backend that it concerns."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import fplc
+from fplc.backends import BackendUnavailable
+
+from test_backends import Library
+
+P_VALUES = [-math.inf, -50.0, -10.0, -2.0, -1.0, -0.5, -0.01, 0.0]
+DELTAS = [-0.99, -0.5, 0.0, 0.1, 1.0]
+KS = [0.01, 0.5, 1.0, 2.0, 100.0]
+FAST = settings(max_examples=30, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def p_text(p: float) -> str:
+    return "-inf" if p == -math.inf else repr(p)
+
+
+def mean_spec(n: int, p: float, kind: str = "∧") -> fplc.Spec:
+    return fplc.loads(f"fulfillment v[{n}]\nutility = {kind}^{p_text(p)}(v)")
+
+
+@pytest.fixture(scope="module", params=["numpy", "torch", "jax"])
+def library(request):
+    return Library(request.param)
+
+
+@pytest.fixture(scope="module", params=["torch", "jax"])
+def autodiff(request):
+    return Library(request.param)
+
+
+def utility(library, spec, F):
+    return library.numpy(spec.compile(library.name).utility(library.array(np.asarray(F))))
+
+
+# ---------------------------------------------------------------------------------------------- forward values
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_exact_zeros_and_ones(library, dtype):
+    for p in P_VALUES:
+        F = np.array([[0.0, 0.7, 1.0], [0.3, 0.0, 0.0], [1e-30, 0.0, 1.0]], dtype=dtype)
+        assert (utility(library, mean_spec(3, p), F) == 0.0).all(), p
+        assert (utility(library, mean_spec(3, p, "∨"), 1 - F) == 1.0).all(), p
+        assert utility(library, mean_spec(3, p), np.ones((1, 3), dtype))[0] == 1.0
+
+
+def test_min_and_geometric_mean_are_exact(library):
+    rng = np.random.default_rng(1)
+    F = rng.uniform(size=(50, 4))
+    np.testing.assert_array_equal(utility(library, mean_spec(4, -math.inf), F), F.min(axis=1))
+    np.testing.assert_allclose(utility(library, mean_spec(4, 0.0), F), np.prod(F, axis=1) ** 0.25, rtol=1e-13)
+    # 32 operands of 1e-20: their product (1e-640) underflows, their geometric mean does not.
+    tiny = np.full((1, 32), 1e-20)
+    np.testing.assert_allclose(utility(library, mean_spec(32, 0.0), tiny), [1e-20], rtol=1e-13)
+    np.testing.assert_allclose(utility(library, mean_spec(32, 0.0), tiny.astype(np.float32)), [1e-20], rtol=1e-5)
+
+
+def _steep_mean(xs: list[float], p: float) -> float:
+    # M_p by hand, in the scaled form that cannot overflow, with math.fsum for the sum.
+    m = min(xs)
+    return m * (math.fsum((x / m) ** p for x in xs) / len(xs)) ** (1.0 / p)
+
+
+@pytest.mark.parametrize("dtype,rtol", [(np.float64, 1e-12), (np.float32, 1e-5)])
+def test_no_overflow_for_steep_means_on_tiny_inputs(library, dtype, rtol):
+    rows = [[1e-30, 1.0, 0.5], [1e-30, 2e-30, 1e-29], [1e-20, 1e-30, 1.0], [1e-25, 1e-25, 1e-25]]
+    for p in [-50.0, -20.0, -3.0]:
+        F = np.array(rows, dtype=dtype)
+        expected = [_steep_mean([float(x) for x in row], p) for row in F]
+        np.testing.assert_allclose(utility(library, mean_spec(3, p), F), expected, rtol=rtol)
+
+
+def test_mild_means_keep_float32_digits(library):
+    rng = np.random.default_rng(2)
+    F = rng.uniform(0.01, 1.0, size=(200, 3)).astype(np.float32)
+    for p in [-0.01, -0.001, -0.5]:
+        expected = [_steep_mean([float(x) for x in row], p) for row in F]
+        np.testing.assert_allclose(utility(library, mean_spec(3, p), F), expected, rtol=1e-6)
+
+
+def test_subnormal_minimum(library):
+    # x/m = 1/5e-324 overflows float64 and M/m = 1e133 is near the edge; neither may spoil the value.
+    if library.name == "jax":  # XLA flushes subnormals to zero: 5e-324 is an exact zero there
+        assert utility(library, mean_spec(2, -0.001), np.array([[5e-324, 1.0]]))[0] == 0.0
+        return
+    for p in [-0.001, -0.5, -2.0, 0.0]:
+        expected = math.exp(math.log(5e-324) + (math.log(0.5 * (1 + math.exp(-p * math.log(5e-324)))) / p
+                                                if p else -0.5 * math.log(5e-324)))
+        np.testing.assert_allclose(utility(library, mean_spec(2, p), np.array([[5e-324, 1.0]])), [expected],
+                                   rtol=1e-9, err_msg=p)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_outputs_stay_in_the_cube(library, dtype):
+    values = [0.0, 1.0, 1 - 1e-16, 1 - 2**-24, 1e-30, 5e-324, 0.5]
+    grid = np.array(list(itertools.product(values, repeat=3)), dtype=dtype)
+    for p, delta, k in itertools.product([-math.inf, -2.0, -0.01, 0.0], DELTAS, [0.5, 3.0]):
+        pt = p_text(p)
+        spec = fplc.loads(f"fulfillment a, b, c\n"
+                          f"utility = ¬((a ∨^{pt} [b]_{delta!r})^{k!r} ∧^{pt} ¬c) ∨^{pt} (a ∧^{pt} b ∧^{pt} c)")
+        value = utility(library, spec, grid)
+        assert ((value >= 0.0) & (value <= 1.0)).all(), (p, delta, k)
+
+
+def test_inputs_outside_the_cube_are_clamped(library):
+    spec = fplc.loads("fulfillment a, b\nutility = [a]_0.2 ∧^-1 b^0.5")
+    F = np.array([[1.3, -0.2], [-5.0, 0.5], [0.4, 7.0], [np.inf, -np.inf]])
+    np.testing.assert_array_equal(utility(library, spec, F), utility(library, spec, np.clip(F, 0, 1)))
+
+
+def test_nan_propagates(library):
+    spec = fplc.loads("fulfillment a, b\nutility = a ∧^-1 b")
+    assert np.isnan(utility(library, spec, np.array([[np.nan, 0.5]]))).all()
+
+
+# ---------------------------------------------------------------------------------------------- gradients
+def test_inputs_outside_the_cube_have_straight_through_gradients(autodiff):
+    compiled = fplc.loads("fulfillment a, b\nutility = [a]_0.2 ∧^-1 b^0.5").compile(autodiff.name)
+    F = np.array([[1.3, 0.4], [0.6, -0.2], [0.2, 1.5]])
+    _, outside = autodiff.utility_and_gradient(compiled, F)
+    _, clamped = autodiff.utility_and_gradient(compiled, np.clip(F, 0, 1))
+    np.testing.assert_allclose(outside, clamped)
+    # An overshooting objective still says "up"; an undershooting one is a zero, which takes the whole gradient.
+    assert (outside[[0, 2]] > 0).all() and outside[1, 1] > 0
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_gradients_are_finite_on_the_edge_grid(autodiff, dtype):
+    # Every operator, p from the edges of its range, δ and k paired edge to edge, every input from the edges of
+    # [0, 1] (subnormals included).
+    values = [0.0, 1.0, 5e-324, 1e-300, 1e-30, 1e-19, 1 - 1e-16, 0.5]
+    grid = np.array(list(itertools.product(values, repeat=3)), dtype=dtype)
+    forms = []
+    for p in P_VALUES:
+        pt = p_text(p)
+        forms += [f"a ∧^{pt} b ∧^{pt} c", f"¬(a ∧^{pt} b) ∨^{pt} c"]
+    pairs = list(zip(DELTAS, KS)) + list(zip(DELTAS, reversed(KS)))
+    forms += [f"([a]_{d!r} ∧^-1 b)^{k!r} ∧^0 [c^{k!r}]_{d!r}" for d, k in pairs]
+    for form in forms:
+        compiled = fplc.loads(f"fulfillment a, b, c\nutility = {form}").compile(autodiff.name)
+        _, gradient = autodiff.utility_and_gradient(compiled, grid)
+        assert np.isfinite(gradient).all(), form
+
+
+def test_zero_rule_gradients(autodiff):
+    for p in P_VALUES:
+        compiled = mean_spec(4, p).compile(autodiff.name)
+        F = np.array([[0.0, 0.5, 0.0, 1.0], [0.0, 0.3, 0.9, 0.2], [1e-200, 0.5, 0.0, 0.0]])  # 1e-200 < τ
+        _, gradient = autodiff.utility_and_gradient(compiled, F)
+        # min splits between its tied minima (the two exact zeros); the others between all operands below τ.
+        last = [0, 0, 0.5, 0.5] if p == -math.inf else [1 / 3, 0, 1 / 3, 1 / 3]
+        np.testing.assert_allclose(gradient, [[0.5, 0, 0.5, 0], [1, 0, 0, 0], last], err_msg=p)
+    for k in KS:
+        compiled = fplc.loads(f"fulfillment a\nutility = a^{k!r}").compile(autodiff.name)
+        _, gradient = autodiff.utility_and_gradient(compiled, np.array([[0.0], [1e-200]]))
+        np.testing.assert_allclose(gradient, [[1.0], [1.0]], err_msg=k)
+
+
+@FAST
+@given(xs=st.lists(st.one_of(st.just(0.0), st.floats(0.05, 1.0)), min_size=2, max_size=6),
+       p=st.sampled_from(P_VALUES), eta=st.floats(1e-6, 1e-2))
+def test_a_gradient_step_raises_a_zero_mean_as_promised(xs, p, eta):
+    # At a zero, one step along the zero rule's gradient raises M_p by at least what the gradient predicts.
+    torch = pytest.importorskip("torch")
+    if 0.0 not in xs:
+        xs[0] = 0.0
+    compiled = mean_spec(len(xs), p).compile("torch")
+    F = torch.tensor([xs], dtype=torch.float64, requires_grad=True)
+    before = compiled.utility(F)
+    before.sum().backward()
+    g = F.grad
+    after = compiled.utility(F.detach() + eta * g)
+    assert float(before.detach()) == 0.0
+    assert float(after.detach()) >= eta * float((g * g).sum()) * (1 - 1e-12)
+
+
+SPECS_FROM_ZERO = [  # (spec, the utility 100 projected ascent steps must reach)
+    ("fulfillment a, b, c\nutility = a ∧^0 b ∧^0 c", 0.5),
+    ("fulfillment a, b, c\nutility = [a]_-0.5 ∧^-inf [b]_0.1 ∧^-inf c", 0.5),
+    ("fulfillment a, b, c\nutility = (a ∨^0 b) ∧^-10 c", 0.5),
+    # u^3 is flat near 0 (its true slope is tiny there, not only at 0): leaving the zero is what is asked.
+    ("fulfillment a, b, c\nutility = (a ∧^-2 b)^3 ∧^-1 c^0.5", 1e-6),
+]
+
+
+@pytest.mark.parametrize("text,reach", SPECS_FROM_ZERO)
+def test_gradient_ascent_escapes_all_zero_fulfillments(autodiff, text, reach):
+    # With the true derivatives each starts at a stationary point: every partial derivative is 0 (or infinite).
+    compiled = fplc.loads(text).compile(autodiff.name)
+    F = np.zeros((1, 3))
+    for _ in range(100):
+        value, gradient = autodiff.utility_and_gradient(compiled, F, repeated=True)
+        F = np.clip(F + 0.05 * gradient, 0.0, 1.0)
+    assert (F > 0).all()
+    assert float(value[0]) > reach
+
+
+# ---------------------------------------------------------------------------------------------- compilation
+SMALL = "fulfillment a, b, c\nlet q = (a ∧^-2 [b]_0.1)^0.5\nutility = q ∨^0 ¬c ∧^0 [a]_-0.3"
+
+
+def _edge_batch():
+    rng = np.random.default_rng(3)
+    F = rng.uniform(size=(16, 3))
+    F[:4, 0] = 0.0
+    F[4:8] = 1.0
+    F[8, :] = 0.0
+    return F
+
+
+def test_torch_compile_fullgraph():
+    torch = pytest.importorskip("torch")
+    if not hasattr(torch, "compile"):
+        pytest.skip("this torch has no torch.compile")
+    torch.set_num_threads(1)
+    compiled = fplc.loads(SMALL).compile("torch")
+    # aot_eager runs dynamo's capture and AOT autograd (what matters for the custom rules) without compiling
+    # C++ kernels, which takes a minute on CI's cores; FPLC_TEST_INDUCTOR=1 runs the default backend too.
+    import os
+
+    backends = ["aot_eager"] + (["inductor"] if os.environ.get("FPLC_TEST_INDUCTOR") else [])
+    for backend in backends:
+        fast = torch.compile(compiled.utility, fullgraph=True, backend=backend)
+        F1 = torch.tensor(_edge_batch(), requires_grad=True)
+        F2 = torch.tensor(_edge_batch(), requires_grad=True)
+        fast(F1).sum().backward()
+        compiled.utility(F2).sum().backward()
+        np.testing.assert_allclose(fast(F1).detach().numpy(), compiled.utility(F2).detach().numpy(), rtol=1e-12)
+        np.testing.assert_allclose(F1.grad.numpy(), F2.grad.numpy(), rtol=1e-12)
+        assert torch.isfinite(F1.grad).all()
+
+
+def test_jax_transformations():
+    jax = Library("jax").jax
+    jnp = jax.numpy
+    compiled = fplc.loads(SMALL).compile("jax")
+    F = jnp.asarray(_edge_batch())
+    eager = np.asarray(compiled.utility(F))
+    np.testing.assert_allclose(np.asarray(jax.jit(compiled.utility)(F)), eager, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(jax.vmap(compiled.utility)(F)), eager, rtol=1e-12)
+    per_row = jax.jit(jax.vmap(jax.grad(compiled.utility)))(F)
+    whole = jax.grad(lambda f: compiled.utility(f).sum())(F)
+    np.testing.assert_allclose(np.asarray(per_row), np.asarray(whole), rtol=1e-12)
+    assert np.isfinite(np.asarray(whole)).all()
+    # forward mode sees the same rules
+    tangent = jnp.zeros_like(F).at[:, 0].set(1.0)
+    _, jvp = jax.jvp(lambda f: compiled.utility(f), (F,), (tangent,))
+    np.testing.assert_allclose(np.asarray(jvp), np.asarray(whole[:, 0]), rtol=1e-12)
+
+
+def test_torch_and_jax_agree_on_gradients():
+    torch_side, jax_side = Library("torch"), Library("jax")
+    spec = fplc.loads(SMALL)
+    F = _edge_batch()
+    _, g_torch = torch_side.utility_and_gradient(spec.compile("torch"), F)
+    _, g_jax = jax_side.utility_and_gradient(spec.compile("jax"), F)
+    np.testing.assert_allclose(g_torch, g_jax, rtol=1e-12, atol=1e-15)
+
+
+# ---------------------------------------------------------------------------------------------- signals
+SIGNALS = """\
+signal x in [-1, 1]
+signal v[2] in [0, 2]
+fulfillment near = 1 - abs(x)
+fulfillment logv[2] = clip(log(v + 1) / log(3), 0, 1)
+fulfillment given
+utility = near ∧^0 ∧^-1(logv) ∧^0 given
+"""
+
+
+def test_fulfillments_outside_the_declared_ranges(library):
+    spec = fplc.loads(SIGNALS)
+    compiled = spec.compile(library.name)
+    signals = {"x": np.array([3.0, 0.5]), "v": np.array([[-2.0, 1.0], [np.inf, 0.0]]), "given": np.array([1.5, 0.2])}
+    result = library.numpy(compiled.fulfillments({k: library.array(v) for k, v in signals.items()}))
+    # near = 1 - |3| = -2 -> 0; log(-1) = NaN -> 0 (not fulfilled); log(inf) -> 1; given 1.5 -> 1
+    np.testing.assert_allclose(result, [[0.0, 0.0, 0.630929753571, 1.0], [0.5, 1.0, 0.0, 0.2]], rtol=1e-9)
+    expected = spec.evaluate(signals={k: v for k, v in signals.items() if k != "given"},
+                             fulfillments={"given": signals["given"]})["fulfillments"]
+    np.testing.assert_allclose(result, np.stack([expected[leaf] for leaf in spec.leaves], -1), rtol=1e-12)
+
+
+def test_fulfillments_errors_name_the_signal(library):
+    compiled = fplc.loads(SIGNALS).compile(library.name)
+    with pytest.raises(KeyError, match="signal `v`"):
+        compiled.fulfillments({"x": library.array(np.zeros(3)), "given": library.array(np.zeros(3))})
+    with pytest.raises(ValueError, match=r"signal `v` is a vector of 2"):
+        compiled.fulfillments({"x": library.array(np.zeros(3)), "v": library.array(np.zeros((3, 5))),
+                               "given": library.array(np.zeros(3))})
+    with pytest.raises(KeyError, match="`given` is supplied by the caller"):
+        compiled.fulfillments({"x": library.array(np.zeros(3)), "v": library.array(np.zeros((3, 2)))})
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., 4\)"):
+        compiled.utility(library.array(np.zeros((3, 5))))
+
+
+def test_float32_signals_give_float32_fulfillments(library):
+    compiled = fplc.loads(SIGNALS).compile(library.name)
+    signals = {"x": np.zeros(4, np.float32), "v": np.ones((4, 2), np.float32), "given": np.ones(4, np.float32)}
+    result = library.numpy(compiled.fulfillments({k: library.array(v) for k, v in signals.items()}))
+    assert result.dtype == np.float32 and result.shape == (4, 4)
+
+
+# ---------------------------------------------------------------------------------------------- loading
+def test_compile_is_cached_and_checks_its_argument():
+    spec = fplc.loads(SMALL)
+    assert spec.compile("numpy") is spec.compile("numpy")
+    assert spec.compile("numpy").leaves == spec.leaves
+    with pytest.raises(ValueError, match="choose one of numpy, torch, jax"):
+        spec.compile("tensorflow")
+
+
+def test_a_missing_library_names_the_extra(monkeypatch):
+    import importlib
+
+    real = importlib.import_module
+
+    def without_torch(name, *args):
+        if name == "torch":
+            raise ImportError("No module named 'torch'")
+        return real(name, *args)
+
+    monkeypatch.setattr(importlib, "import_module", without_torch)
+    with pytest.raises(BackendUnavailable, match=r"pip install 'fplc\[torch\]'"):
+        fplc.loads(SMALL).compile("torch")
+
+
+def test_numpy_backend_imports_no_other_framework():
+    code = ("import sys, fplc\n"
+            "c = fplc.loads('fulfillment a, b\\nutility = a ∧^-1 b').compile('numpy')\n"
+            "print(float(c.utility([0.5, 0.5])))\n"
+            "print([m for m in ('torch', 'jax') if m in sys.modules])\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split("\n")[:2] == ["0.5", "[]"]
