@@ -96,7 +96,8 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return out
 
 
-def plot_runs(runs: list[Run], output: str | Path, smooth_window: int = 10, title: str | None = None) -> Path:
+def plot_runs(runs: list[Run], output: str | Path, smooth_window: int = 10, title: str | None = None,
+              dpi: int = 110) -> Path:
     """Draw the panels (return, utility, one per leaf) for every run into `output` (PNG); returns the path."""
     import matplotlib
 
@@ -135,6 +136,6 @@ def plot_runs(runs: list[Run], output: str | Path, smooth_window: int = 10, titl
     fig.suptitle(title or f"evaluation (markers) and training episodes (faint, mean of {smooth_window})")
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=110)
+    fig.savefig(output, dpi=dpi)
     plt.close(fig)
     return output

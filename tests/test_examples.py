@@ -164,3 +164,36 @@ def test_tutorial_outputs_are_what_the_committed_code_prints(command, shown, tmp
                             timeout=300)
     printed = [line for line in (result.stdout + result.stderr).splitlines() if "XDG_RUNTIME_DIR" not in line]
     assert printed == shown.rstrip("\n").splitlines()
+
+
+# ---------------------------------------------------------------------------------------------- Walker2d, generic signals
+def test_walker2d_spec_uses_only_generic_signals_and_matches_the_env():
+    pytest.importorskip("mujoco")
+    result = subprocess.run([sys.executable, "-m", "fplc", "check", "examples/walker2d.fpl", "--env", "Walker2d-v5"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    import fplc
+
+    spec = fplc.load(EXAMPLES / "walker2d.fpl")
+    assert set(spec.signals) == {"obs", "action"}
+    import gymnasium as gym
+
+    from fplc.gym import FulfillmentWrapper
+
+    env = FulfillmentWrapper(gym.make("Walker2d-v5"), spec)
+    env.reset(seed=0)
+    obs, r, *_ = env.step(np.zeros(6, dtype=np.float32))
+    assert r[spec.leaf_index("forward")] == pytest.approx(np.clip(obs[8] / 2, 0, 1), abs=1e-6)
+    assert r[spec.leaf_index("effort[0]")] == pytest.approx(1.0)
+
+
+def test_walker2d_results_are_what_the_readme_says():
+    import json
+
+    episodes = json.loads((EXAMPLES / "results" / "walker2d_rollout.json").read_text())
+    readme = (EXAMPLES / "README.md").read_text(encoding="utf-8")
+    mean = lambda values: sum(values) / len(values)  # noqa: E731
+    assert f"mean return is {mean([e['env_return'] for e in episodes]):.0f}" in readme
+    assert f"`forward` {mean([e['fulfillment']['forward'] for e in episodes]):.2f}" in readme
+    assert f"`upright` {mean([e['fulfillment']['upright'] for e in episodes]):.2f}" in readme
+    assert sorted(e["steps"] for e in episodes) == [413, 778, 1000, 1000, 1000]

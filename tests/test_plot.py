@@ -45,7 +45,7 @@ def test_read_run_splits_train_and_eval_rows(run_dir):
 
 def test_plot_command_writes_a_png(run_dir, tmp_path):
     out = tmp_path / "curves.png"
-    result = fplc("plot", str(run_dir), str(run_dir / "metrics.csv"), "-o", str(out))
+    result = fplc("plot", str(run_dir), str(run_dir / "metrics.csv"), "-o", str(out), "--dpi", "50")
     assert result.returncode == 0, result.stderr
     assert out.read_bytes()[:8] == PNG
     assert f"wrote {out}" in result.stdout

@@ -16,6 +16,7 @@ def plot(
     output: Path = typer.Option(Path("curves.png"), "-o", "--output", help="The PNG to write."),
     smooth: int = typer.Option(10, "--smooth", min=1, help="Training curves: mean over this many episodes."),
     title: Optional[str] = typer.Option(None, "--title", help="The figure's title."),
+    dpi: int = typer.Option(110, "--dpi", min=20, max=600, help="Resolution (a smaller file at a lower value)."),
 ) -> None:
     """Plot learning curves of runs: env return, utility u(r̄) and each objective's fulfillment."""
     from ..plotting import PlotError, plot_runs, read_run
@@ -34,7 +35,7 @@ def plot(
             loaded.append(read_run(path))
         except PlotError as error:
             raise usage_error(str(error)) from None
-    written = plot_runs(loaded, output, smooth_window=smooth, title=title)
+    written = plot_runs(loaded, output, smooth_window=smooth, title=title, dpi=dpi)
     for run in loaded:
         evals = run.eval.get("eval/return")
         last = f"last eval return {evals[-1]:.1f}, utility {run.eval['eval/utility'][-1]:.3f}" if evals is not None and len(evals) else "no evaluation yet"
