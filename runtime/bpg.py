@@ -235,18 +235,12 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> d
     """One gradient step of the critic, then of the actor, then the polyak targets. Returns float metrics."""
     config = agent.config
     loss_c, metrics = critic_loss(agent, batch, config)
-    agent.critic_opt.zero_grad(set_to_none=True)
-    loss_c.backward(inputs=agent.critic_params)
-    nn.utils.clip_grad_norm_(agent.critic_params, config.max_grad_norm)
-    agent.critic_opt.step()
+    step(agent.critic_opt, agent.critic_params, loss_c, config.max_grad_norm)
 
     loss_a, actor_metrics = actor_loss(agent, batch, utility)
-    agent.actor_opt.zero_grad(set_to_none=True)
-    # Only the actor's weights: the gradient flows through the critic to the action, and autograd skips the
+    # Only into the actor's weights: the gradient flows through the critic to the action, and autograd skips the
     # critic's weight gradients entirely (nothing is accumulated into them either).
-    loss_a.backward(inputs=agent.actor_params)
-    nn.utils.clip_grad_norm_(agent.actor_params, config.max_grad_norm)
-    agent.actor_opt.step()
+    step(agent.actor_opt, agent.actor_params, loss_a, config.max_grad_norm)
 
     soft_update(agent.actor_target_params, agent.actor_params, config.polyak)
     soft_update(agent.critic_target_params, agent.critic_params, config.polyak)
@@ -256,6 +250,22 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> d
         value = value.detach()
         out[name] = value.tolist() if value.ndim else float(value)
     return out
+
+
+def step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor], loss: torch.Tensor, max_norm: float) -> None:
+    """Backward into `params` only, clip their gradient norm to `max_norm`, take the optimiser step.
+
+    The clip is torch's `clip_grad_norm_` arithmetic (total 2-norm over all parameters, coefficient
+    max_norm / (norm + 1e-6) capped at 1) without its per-call argument handling, which with one thread cost as
+    much as the arithmetic on the small actor.
+    """
+    for p in params:
+        p.grad = None
+    loss.backward(inputs=params)
+    grads = [p.grad for p in params]
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp(max=1.0))
+    optimizer.step()
 
 
 @torch.no_grad()
