@@ -1,13 +1,17 @@
 """Train stable-baselines3's SAC on an FPL spec: Pendulum-v1 with the reward u(r_t) of specs/pendulum.fpl.
 
-    .venv/bin/python examples/sb3_sac_with_fpl.py                          # 5000 steps, about a minute on one core
-    .venv/bin/python examples/sb3_sac_with_fpl.py --steps 20000            # long enough to swing up reliably
+    .venv/bin/python examples/sb3_sac_with_fpl.py                          # 5000 steps, ~1 CPU-minute
+    .venv/bin/python examples/sb3_sac_with_fpl.py --steps 20000            # ~5 CPU-minutes: swings up
     .venv/bin/python examples/sb3_sac_with_fpl.py --steps 300 --eval-episodes 1 -o /tmp/sac_pendulum.zip   # smoke
 
 Any SB3 algorithm works the same way: `ScalarizedWrapper(gym.make(ID), SPEC)` is a Gymnasium env whose reward is
 the spec's utility of the step's fulfillments. That is the *per-step scalarisation* the paper argues against
 (SAC then maximises E[Σ γ^t u(r_t)], not u of the discounted fulfillments, so it may trade an objective away on
 some steps); it is here as the ten-minute way in and as a baseline for `fplc train` (BPG).
+
+Measured with seed 0 (5 evaluation episodes): after 5000 steps the env return went from −1377 (untrained) to
+−1133 and u(r̄) from 0.255 to 0.476, not yet swung up; after 20000 steps the return is −138 and u(r̄) 0.895
+(angle 0.929, actuation 0.925), a pendulum that swings up and stays.
 
 Evaluation reports, over deterministic episodes, the env's own return (Pendulum's reward, untouched, from
 `info["env_reward"]`), the mean fulfillment of each objective and u(r̄), the spec's utility of the episode's
