@@ -14,7 +14,9 @@
     env = ScalarizedWrapper(gym.make("Pendulum-v1"), "specs/pendulum.fpl")   # reward = u(r) = 0.5105076… here
 
 `FulfillmentWrapper` follows the MO-Gymnasium convention: the reward is an `np.ndarray` (float32) and the
-wrapper has a `reward_space` (a Box in [0, 1]^n), so multi-objective libraries built on MO-Gymnasium accept it.
+wrapper has a `reward_space` (a Box in [0, 1]^n, also set on `env.unwrapped`, where MO-Gymnasium's own wrappers
+look for it), so `mo_gymnasium.wrappers.LinearReward`, `MORecordEpisodeStatistics` and the multi-objective
+libraries built on MO-Gymnasium accept it.
 `ScalarizedWrapper` is the counterpart of MO-Gymnasium's `LinearReward`: the reward is one float and, as there,
 the vector is kept in `info["vector_reward"]`.
 
@@ -132,6 +134,11 @@ class FulfillmentWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.fpl_spec = self._rewards.spec
         self.reward_space = gym.spaces.Box(0.0, 1.0, (len(self.fpl_spec.leaves),), dtype=np.float32)
         self.reward_dim = len(self.fpl_spec.leaves)
+        base = env.unwrapped
+        if not hasattr(base, "reward_space"):
+            # MO-Gymnasium's wrappers (LinearReward, MORecordEpisodeStatistics, ...) read env.unwrapped.reward_space.
+            # An MO env keeps its own (that of its vector reward): its wrappers then belong inside this one.
+            base.reward_space, base.reward_dim = self.reward_space, self.reward_dim
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)

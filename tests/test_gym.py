@@ -147,3 +147,22 @@ def test_the_module_docstring_example_prints_what_it_says():
     env = ScalarizedWrapper(gym.make("Pendulum-v1"), PENDULUM)
     env.reset(seed=0)
     assert env.step(np.array([1.0], dtype=np.float32))[1] == pytest.approx(0.5105076, abs=1e-7)
+
+
+def test_mo_gymnasium_wrappers_accept_the_fulfillment_wrapper():
+    mo = pytest.importorskip("mo_gymnasium")
+    env = mo.wrappers.MORecordEpisodeStatistics(
+        FulfillmentWrapper(gym.make("Pendulum-v1", max_episode_steps=10), PENDULUM), gamma=0.99)
+    env.reset(seed=0)
+    rewards = []
+    for _ in range(10):
+        _, r, _, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+        rewards.append(r)
+    assert truncated
+    # The episode statistics are per objective: the undiscounted return of each fulfillment.
+    np.testing.assert_allclose(info["episode"]["r"], np.sum(rewards, axis=0), rtol=1e-5)
+    linear = mo.wrappers.LinearReward(FulfillmentWrapper(gym.make("Pendulum-v1"), PENDULUM),
+                                      weight=np.array([0.5, 0.5]))
+    linear.reset(seed=0)
+    _, scalar, _, _, step_info = linear.step(np.zeros(1, dtype=np.float32))
+    assert scalar == pytest.approx(float(np.mean(step_info["vector_reward"])))
