@@ -49,19 +49,31 @@ def _indent(lines: list[str], depth: int = 1) -> list[str]:
 class _Formulas:
     """Emits the statements of one function over the leaf variables x0 … x{n-1}."""
 
-    def __init__(self, spec):
+    def __init__(self, spec, target: Target):
         self.spec = spec
+        self.target = target
         self.lines: list[str] = []
         self.values: dict[object, str | float] = {}  # node -> variable name, or a folded constant
         self.constants: dict[float, str] = {}
         self.negations: dict[str, str] = {}  # variable -> the variable it is 1 - of
+        # Variables that may lie an ulp above 1 ((u + δ)/(1 + δ) at u = 1, and what is computed from it). They are
+        # capped only where that matters: before a ¬ (1 - x must not go negative) and where a value is returned.
+        self.loose: set[str] = set()
         self.temporaries = 0
 
-    def temp(self, expression: str, comment: str = "") -> str:
+    def temp(self, expression: str, comment: str = "", loose: bool = False) -> str:
         name = f"t{self.temporaries}"
         self.temporaries += 1
         self.lines.append(f"{name} = {expression}" + (f"  # {comment}" if comment else ""))
+        if loose:
+            self.loose.add(name)
         return name
+
+    def capped(self, value: str | float) -> str | float:
+        """`value`, capped at 1 if it may round above it (for a value that is returned)."""
+        if isinstance(value, str) and value in self.loose:
+            return self.temp(self.target.cap.format(value))
+        return value
 
     def negate(self, value: str | float) -> str | float:
         """1 - value; ¬¬x is x itself, which is also closer to the exact value than 1 - (1 - x)."""
@@ -69,7 +81,8 @@ class _Formulas:
             return 1.0 - value
         if value in self.negations:
             return self.negations[value]
-        name = self.temp(f"1.0 - {value}")
+        operand = self.target.cap.format(value) if value in self.loose else value
+        name = self.temp(f"1.0 - {operand}")
         self.negations[name] = value
         return name
 
@@ -96,7 +109,7 @@ class _Formulas:
         if isinstance(node, ir.Const):
             return float(node.value)
         if isinstance(node, ir.Let):
-            body = self.value(node.body)
+            body = self.capped(self.value(node.body))  # a let is reported as a node: in [0, 1]
             if isinstance(body, float):
                 return body
             name = f"let_{node.name}"
@@ -117,7 +130,7 @@ class _Formulas:
             operand = self.value(node.operand)
             if isinstance(operand, float):
                 return operand**node.k
-            return self.temp(f"_emph({operand}, {_literal(node.k)})")
+            return self.temp(f"_emph({operand}, {_literal(node.k)})", loose=operand in self.loose)
         if isinstance(node, ir.Mean):
             return self.mean(node)
         raise TypeError(f"the code generator has no rule for {type(node).__name__}")  # pragma: no cover
@@ -128,10 +141,12 @@ class _Formulas:
             return min(1.0, (operand + max(delta, 0.0)) / (1.0 + delta))
         if delta == 0:
             return operand
-        # (u + δ)/(1 + δ) is accurate for small u (1 − (1 − u)/(1 + δ) is not), but may round an ulp above 1 for
-        # u = 1, where ¬ would then see a negative value: hence the cap for δ > 0 too.
-        shifted = f"{operand} + {_literal(delta)}" if delta > 0 else operand
-        return self.temp(f"_cap1(({shifted}) / {_literal(1.0 + delta)})", f"[·]_{delta:g}")
+        if delta > 0:
+            # (u + δ)/(1 + δ) is accurate for small u (1 − (1 − u)/(1 + δ) is not) but may round an ulp above 1 at
+            # u = 1: it is loose (capped where that matters).
+            return self.temp(f"({operand} + {_literal(delta)}) / {_literal(1.0 + delta)}", f"[·]_{delta:g}",
+                             loose=True)
+        return self.temp(self.target.cap.format(f"{operand} / {_literal(1.0 + delta)}"), f"[·]_{delta:g}")
 
     def mean(self, node: ir.Mean) -> str | float:
         operands = [self.value(o) for o in node.operands]
@@ -152,7 +167,8 @@ class _Formulas:
                 call = f"_and_min({args})"
             else:
                 call = f"_and_pow({args}, {_literal(node.p)})"
-            result = self.temp(call, _describe(node))
+            # A mean lies between its operands' min and max, so it is loose only if an operand is.
+            result = self.temp(call, _describe(node), loose=any(o in self.loose for o in operands))
         return self.negate(result) if negate else result
 
 
@@ -265,19 +281,23 @@ def generate(spec, target: Target, version: str = "") -> str:
 
 def _formula_function(spec, target: Target, name: str, roots: list, doc: str, names: list[str] | None = None):
     n = len(spec.leaves)
-    emitter = _Formulas(spec)
-    results = [emitter.value(root) for root in roots]
+    emitter = _Formulas(spec, target)
+    results = [emitter.capped(emitter.value(root)) for root in roots]
     results = [emitter.array(r) for r in results]
     used = sorted({int(v[1:]) for v in emitter.values.values() if isinstance(v, str) and v[:1] == "x"})
     body = [f"F = _leaves(F, {n})"]
-    if used:
+    if used and target.split:
         leaves = [f"x{i}" if i in used else "_" for i in range(n)]
         body.append(f"{', '.join(leaves)}{',' if n == 1 else ''} = {target.split.format('F')}")
+    elif used:
+        body += [f"x{i} = F[..., {i}]" for i in used]
     if names is None:
         ret = f"return {results[0]}"
     else:
         ret = "return {" + ", ".join(f"{k!r}: {v}" for k, v in zip(names, results)) + "}"
     body += _live(emitter.lines, ret) + [ret]
+    if target.context:
+        body = [f"with {target.context}:"] + _indent(body)
     return [f"def {name}(F):", f'    """{doc}"""'] + _indent(body)
 
 
@@ -299,7 +319,7 @@ def _fulfillments_function(spec, target: Target) -> list[str]:
     body = reals.lines + [f"v{i} = {block}  # {name}" for i, (block, name) in enumerate(zip(blocks, spec.fulfillments))]
     body.append("return _join([" + ", ".join(f"v{i}" for i in range(len(blocks))) + "])" if blocks
                 else "raise ValueError('this spec has no fulfillments')")
-    if target.signals_context:
-        body = [f"with {target.signals_context}:"] + _indent(body)
+    if target.context:
+        body = [f"with {target.context}:"] + _indent(body)
     return ["def fulfillments(signals):",
             '    """Fulfillments from signals (a mapping of name -> array), (..., n) in LEAVES order."""'] + _indent(body)

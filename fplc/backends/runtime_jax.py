@@ -41,14 +41,6 @@ def _full(F, value):
     return jnp.full(F.shape[:-1], value, dtype=F.dtype)
 
 
-def _zero_weights(xs):
-    """The zero rule: (is this row's mean at a zero, each operand's share of the derivative there)."""
-    tau = _zero_below(xs[0].dtype)
-    small = [(x < tau).astype(xs[0].dtype) for x in xs]
-    count = sum(small)
-    return count > 0, [s / jnp.maximum(count, 1.0) for s in small]
-
-
 @jax.custom_jvp
 def _and_min(xs):
     return _functools.reduce(jnp.minimum, xs)
@@ -64,8 +56,8 @@ def _and_min_jvp(primals, tangents):
     return m, sum(t * dx for t, dx in zip(ties, dxs)) / count
 
 
-def _mean_pow(xs, p):
-    """(M_p, log(x_i / m) for each i, c) with M_p = m·exp(c), m = min(x), c = log(mean((x/m)^p)) / p.
+def _scaled_mean(xs, p):
+    """M_p = m·exp(c), m = min(x), c = log(mean((x/m)^p)) / p.
 
     For p = 0, c = mean(log(x/m)): the geometric mean as a mean of logs (a product of many small operands would
     underflow). Every (x/m)^p lies in (0, 1], so nothing overflows even for p = -50 and x = 1e-30, and scaling by
@@ -86,23 +78,77 @@ def _mean_pow(xs, p):
     else:
         c = jnp.log(sum(jnp.exp(p * l) for l in logs) / len(xs)) / p
     half = jnp.exp(0.5 * c)
-    return jnp.minimum(m * half * half, 1.0), logs, c
+    return jnp.minimum(m * half * half, 1.0)
+
+
+def _direct_mean(xs, p):
+    """(M_p as written, the powers x^p, their sum, the rows where a power overflowed without a zero operand).
+
+    For p ≤ -1/4, (Σ x^p / n)^(1/p) is accurate (its rounding error grows like 1/|p|, four ulps at most here)
+    and exact at zeros (0^p = inf gives inf^(1/p) = 0); it is wrong only in the overflow rows, which the callers recompute in the scaled form (under a lax.cond: only when there
+    are any, which is never in practice unless p is steep and operands tiny).
+    """
+    powers = [x ** int(p) if p == int(p) else x**p for x in xs]  # integer powers: multiplications, one division
+    total = sum(powers)
+    v = total / len(xs)
+    if p == -0.5:
+        mean = jnp.square(1.0 / v)  # 1/v first: v·v can overflow where 1/v² does not
+    else:
+        mean = 1.0 / v if p == -1.0 else jax.lax.rsqrt(v) if p == -2.0 else v ** (1.0 / p)
+    overflow = jnp.isinf(total) & (_functools.reduce(jnp.minimum, xs) > 0)
+    return mean, powers, total, overflow
+
+
+_DIRECT_BELOW = -0.25
+
+
+def _mean(xs, p):
+    if p > _DIRECT_BELOW:
+        return _scaled_mean(xs, p)
+    mean, _, _, overflow = _direct_mean(xs, p)
+    return jax.lax.cond(overflow.any(), lambda: jnp.where(overflow, _scaled_mean(xs, p), mean), lambda: mean)
 
 
 @_functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def _and_pow(xs, p):
-    return _mean_pow(xs, p)[0]
+    return _mean(xs, p)
 
 
 @_and_pow.defjvp
 def _and_pow_jvp(p, primals, tangents):
-    # ∂M/∂x_i = (1/n)(x_i / M)^(p-1), and log(x_i / M) = log(x_i / m) - c needs no further logarithm.
+    # ∂M/∂x_i = (1/n)(x_i / M)^(p-1), computed without transcendental functions where possible: for p ≤ -1/4 as
+    # x_i^p · (M / Σ x^p) / x_i (x_i^p · M/Σ ≤ M, so it cannot overflow), for p = 0 as M / (n x_i). XLA fuses a
+    # gradient into one loop per output element, so an expensive weight would be recomputed for every operand.
     (xs,), (dxs,) = primals, tangents
-    mean, logs, c = _mean_pow(xs, p)
-    zero, shares = _zero_weights(xs)
-    weights = [jnp.where(zero, w, jnp.exp((p - 1.0) * jnp.where(zero, 0.0, l - c)) / len(xs))
-               for w, l in zip(shares, logs)]
+    n = len(xs)
+
+    def powered(mean):
+        return [(x / mean) ** (p - 1.0) / n for x in xs]
+
+    if p <= _DIRECT_BELOW:
+        mean, powers, total, overflow = _direct_mean(xs, p)
+        ratio = mean / total
+        weights = [t * ratio / x for t, x in zip(powers, xs)]
+
+        def careful():
+            safe = jnp.where(overflow, _scaled_mean(xs, p), mean)
+            return safe, [jnp.where(overflow, w_safe, w) for w_safe, w in zip(powered(safe), weights)]
+
+        mean, weights = jax.lax.cond(overflow.any(), careful, lambda: (mean, weights))
+    else:
+        mean = _scaled_mean(xs, p)
+        weights = [mean / (n * x) for x in xs] if p == 0 else powered(mean)
+    weights = _zero_rule(xs, weights)
     return mean, sum(w * dx for w, dx in zip(weights, dxs))
+
+
+def _zero_rule(xs, weights):
+    """Rows with an operand below ZERO_BELOW: each such operand gets an equal share, the others 0."""
+    tau = _zero_below(xs[0].dtype)
+    small = [(x < tau).astype(xs[0].dtype) for x in xs]
+    count = sum(small)
+    zero = count > 0
+    return [jnp.where(zero, s / jnp.maximum(count, 1.0), w) for s, w in zip(small, weights)]
 
 
 @_functools.partial(jax.custom_jvp, nondiff_argnums=(1,))

@@ -1,5 +1,6 @@
 # fplc runtime for numpy: the operations a compiled spec calls. This file is copied verbatim into every module
 # that `fplc compile --target numpy` writes, so it depends on numpy alone. The rules are in docs/numerics.md.
+# The generated functions run these under np.errstate(all="ignore"): 0^p = inf and log 0 = -inf are intended.
 import functools as _functools
 
 import numpy as np
@@ -8,7 +9,7 @@ import numpy as np
 def _leaves(F, n):
     """The fulfillment array (..., n), clamped into [0, 1]; NaN stays NaN."""
     F = np.asarray(F)
-    if not np.issubdtype(F.dtype, np.floating):
+    if F.dtype.kind != "f":
         F = F.astype(np.float64)
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {F.shape}")
@@ -24,6 +25,43 @@ def _and_min(xs):
 
 
 def _and_pow(xs, p):
+    """M_p for finite p ≤ 0."""
+    if p > _DIRECT_BELOW:
+        return _scaled_mean(xs, p)
+    # For p ≤ -1/4 the mean as written, (Σ x^p / n)^(1/p), is accurate (its rounding error grows like 1/|p|, four
+    # ulps at most here) and exact at zeros (0^p = inf gives inf^(1/p) = 0). It is wrong only where some x^p
+    # overflows without a zero operand; those rows (none, in practice, unless p is steep and operands tiny) are
+    # recomputed in the scaled form.
+    total = sum(_power(x, p) for x in xs)
+    mean = _root(total / len(xs), p)
+    overflow = np.isinf(total)
+    if overflow.any():
+        overflow &= _functools.reduce(np.minimum, xs) > 0
+        if overflow.any():
+            mean = np.where(overflow, _scaled_mean(xs, p), mean)
+    return mean
+
+
+_DIRECT_BELOW = -0.25
+
+
+def _power(x, p):
+    if p == -1.0:
+        return 1.0 / x
+    if p == -2.0:
+        return 1.0 / (x * x)
+    return 1.0 / np.sqrt(x) if p == -0.5 else x**p
+
+
+def _root(v, p):
+    if p == -1.0:
+        return 1.0 / v
+    if p == -2.0:
+        return 1.0 / np.sqrt(v)
+    return (1.0 / v) ** 2 if p == -0.5 else v ** (1.0 / p)  # 1/v first: v·v can overflow where 1/v² does not
+
+
+def _scaled_mean(xs, p):
     # M_p = m·exp(c) with m = min(x) and c = log(mean((x/m)^p)) / p, or c = mean(log(x/m)) for p = 0 (the
     # geometric mean as a mean of logs: a product of many small operands would underflow). Every (x/m)^p lies in
     # (0, 1], so nothing overflows even for p = -50 and x = 1e-30, and scaling by m keeps the logs small, so
@@ -33,18 +71,17 @@ def _and_pow(xs, p):
     # A subnormal m is the one case where x/m can overflow; the logs are then taken relative to the smallest
     # normal number and shifted by log(m / that), and exp(c) = M/m is applied as two halves.
     m = _functools.reduce(np.minimum, xs)
-    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-        s = np.maximum(m, np.finfo(np.result_type(m)).tiny)
-        shift = np.where(m > 0, np.log(m / s), 0.0)  # exactly 0 unless m is subnormal
-        logs = [np.log(x / s) - shift for x in xs]
-        if p == 0:
-            c = sum(logs) / len(xs)
-        elif p > -1.0:
-            c = np.log1p(sum(np.expm1(p * l) for l in logs) / len(xs)) / p
-        else:
-            c = np.log(sum(np.exp(p * l) for l in logs) / len(xs)) / p
-        half = np.exp(0.5 * c)
-        return np.minimum(m * half * half, 1.0)
+    s = np.maximum(m, np.finfo(np.result_type(m)).tiny)
+    shift = np.where(m > 0, np.log(m / s), 0.0)  # exactly 0 unless m is subnormal
+    logs = [np.log(x / s) - shift for x in xs]
+    if p == 0:
+        c = sum(logs) / len(xs)
+    elif p > -1.0:
+        c = np.log1p(sum(np.expm1(p * l) for l in logs) / len(xs)) / p
+    else:
+        c = np.log(sum(np.exp(p * l) for l in logs) / len(xs)) / p
+    half = np.exp(0.5 * c)
+    return np.minimum(m * half * half, 1.0)
 
 
 def _emph(u, k):
@@ -62,7 +99,7 @@ def _signal(signals, name, size):
     except KeyError:
         raise KeyError(f"missing signal `{name}`") from None
     value = np.asarray(value)
-    if not np.issubdtype(value.dtype, np.floating):
+    if value.dtype.kind != "f":
         value = value.astype(np.float64)
     if size is not None and value.shape[-1:] != (size,):
         raise ValueError(f"signal `{name}` is a vector of {size}; expected shape (..., {size}), got {value.shape}")

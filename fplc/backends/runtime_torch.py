@@ -45,12 +45,21 @@ def _full(F, value):
     return F[..., :0].sum(-1) + value
 
 
-def _zero_share(xs, grad, dtype):
-    """The zero rule: (is this row's mean at a zero, each small operand's share of `grad`, the small masks)."""
-    tau = _ZERO_BELOW[dtype]
+def _eager():
+    """True outside torch.compile: only then may a rule branch on the data (a rare case handled separately)."""
+    return not torch.compiler.is_compiling()
+
+
+def _zero_rule(xs, grad, grads):
+    """The gradients `grads` of a mean's operands, with every row that has an operand below ZERO_BELOW replaced by
+    the zero rule: each such operand gets an equal share of `grad`, the others 0."""
+    tau = _ZERO_BELOW[grad.dtype]
+    zero = _functools.reduce(torch.minimum, xs) < tau
+    if _eager() and not bool(zero.any()):
+        return grads
     small = [x < tau for x in xs]
-    count = _functools.reduce(torch.add, [s.to(dtype) for s in small])
-    return count > 0, grad / count.clamp(min=1.0), small
+    share = grad / _functools.reduce(torch.add, [s.to(grad.dtype) for s in small]).clamp(min=1.0)
+    return [torch.where(zero, torch.where(s, share, 0.0), g) for s, g in zip(small, grads)]
 
 
 class _AndMin(torch.autograd.Function):
@@ -74,27 +83,66 @@ class _AndMin(torch.autograd.Function):
 
 
 class _AndPow(torch.autograd.Function):
-    """M_p for finite p ≤ 0 as m·exp(c) (see `_mean_pow`); ∂/∂x_i = (1/n)(x_i / M)^(p-1)."""
+    """M_p for finite p ≤ 0; ∂M/∂x_i = (1/n)(x_i / M)^(p-1).
+
+    For p ≤ -1/4 (outside torch.compile) the mean is computed as written, (Σ x^p / n)^(1/p): accurate (its
+    rounding error grows like 1/|p|, four ulps at most here), exact at zeros (0^p = inf gives inf^(1/p) = 0),
+    and cheap (x^-1, x^-2, x^-0.5 are a division or a square root). It is wrong only where some x^p overflows
+    without a zero operand; those rows (none, in practice, unless p is steep and operands tiny) are recomputed in
+    the scaled form of `_mean_pow`, which is used for every row when -1/4 < p ≤ 0 or under torch.compile (where
+    branching on the data would break the graph).
+    """
 
     @staticmethod
     def forward(ctx, p, *xs):
-        mean, logs, c = _mean_pow(xs, p)
         ctx.p, ctx.n = p, len(xs)
-        ctx.save_for_backward(c, *xs, *logs)
+        if p > _DIRECT_BELOW or not _eager():
+            mean, logs, c = _mean_pow(xs, p)
+            ctx.direct = False
+            ctx.save_for_backward(c, *xs, *logs)
+            return mean
+        powers = [x**p for x in xs]
+        total = _functools.reduce(torch.add, powers)
+        mean = _root(total / len(xs), p)
+        overflow = torch.isinf(total)
+        if bool(overflow.any()):
+            overflow &= _functools.reduce(torch.minimum, xs) > 0
+        ctx.overflow = bool(overflow.any())
+        if ctx.overflow:
+            mean = torch.where(overflow, _mean_pow(xs, p)[0], mean)
+        ctx.direct = True
+        ctx.save_for_backward(mean, total, overflow, *xs, *powers)
         return mean
 
     @staticmethod
     def backward(ctx, grad):
         p, n = ctx.p, ctx.n
-        c, *saved = ctx.saved_tensors
-        xs, logs = saved[:n], saved[n:]
-        zero, share, small = _zero_share(xs, grad, grad.dtype)
-        scaled = grad / n
-        # log(x_i / M) = log(x_i / m) - c, so the derivative needs no further logarithm.
-        return (None,) + tuple(
-            torch.where(zero, torch.where(s, share, 0.0), scaled * torch.exp((p - 1.0) * (l - c)))
-            for s, l in zip(small, logs)
-        )
+        if not ctx.direct:
+            c, *saved = ctx.saved_tensors
+            xs, logs = saved[:n], saved[n:]
+            # log(x_i / M) = log(x_i / m) - c, so the derivative needs no further logarithm.
+            scaled = grad / n
+            grads = [scaled * torch.exp((p - 1.0) * (l - c)) for l in logs]
+        else:
+            mean, total, overflow, *saved = ctx.saved_tensors
+            xs, powers = saved[:n], saved[n:]
+            # (1/n)(x_i/M)^(p-1) = x_i^p · (M / Σ x^p) / x_i; x_i^p · M/Σ ≤ M keeps it from overflowing.
+            ratio = grad * mean / total
+            grads = [t * ratio / x for t, x in zip(powers, xs)]
+            if ctx.overflow:
+                _, logs, c = _mean_pow(xs, p)
+                grads = [torch.where(overflow, grad / n * torch.exp((p - 1.0) * (l - c)), g)
+                         for g, l in zip(grads, logs)]
+        return (None,) + tuple(_zero_rule(xs, grad, grads))
+
+
+_DIRECT_BELOW = -0.25
+
+
+def _root(v, p):
+    if p == -0.5:
+        return v.reciprocal().square()  # 1/v first: v·v can overflow where 1/v² does not
+    return 1.0 / v if p == -1.0 else torch.rsqrt(v) if p == -2.0 else v ** (1.0 / p)
 
 
 def _mean_pow(xs, p):

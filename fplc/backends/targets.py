@@ -19,9 +19,10 @@ class Target:
     name: str
     library: str  # the module to import (`import <library>`)
     extra: str  # `pip install 'fplc[<extra>]'` installs it
-    split: str  # the leaves of the clamped (..., n) array `{0}` as an iterable of n arrays
+    split: str  # the leaves of the clamped (..., n) array `{0}` as n arrays; "" to index each, `F[..., i]`
     functions: dict[str, str]  # real-expression function -> template over its arguments {0}, {1}, ...
-    signals_context: str = ""  # a `with` statement to wrap fulfillments() in (numpy: silence IEEE warnings)
+    cap: str  # min({0}, 1), inline (a call per offset costs more than the operation at small batches)
+    context: str = ""  # a `with` statement around every function body (numpy: silence IEEE warnings)
 
     @property
     def runtime_path(self) -> Path:
@@ -44,7 +45,7 @@ NUMPY = Target(
     name="numpy",
     library="numpy",
     extra="",
-    split="np.moveaxis({0}, -1, 0)",
+    split="",  # np.moveaxis costs more than n views at small batches
     functions={
         **_elementwise("np"),
         "atan2": "np.arctan2({0}, {1})",
@@ -54,14 +55,16 @@ NUMPY = Target(
         "mean": "np.mean({0}, axis=-1)",
         "norm": "np.sqrt(np.sum({0} ** 2, axis=-1))",
     },
-    signals_context='np.errstate(all="ignore")',
+    cap="np.minimum({0}, 1.0)",
+    context='np.errstate(all="ignore")',
 )
 
 TORCH = Target(
     name="torch",
     library="torch",
     extra="torch",
-    split="{0}.unbind(-1)",
+    split="{0}.unbind(-1)",  # one backward node for all leaves, where F[..., i] would make n
+    cap="({0}).clamp(max=1.0)",
     functions={
         **_elementwise("torch"),
         "atan2": "_atan2({0}, {1})",
@@ -77,7 +80,8 @@ JAX = Target(
     name="jax",
     library="jax",
     extra="jax",
-    split="jnp.moveaxis({0}, -1, 0)",
+    split="",  # slices: with a transpose XLA would recompute whole means inside the gradient's copy
+    cap="_cap1({0})",
     functions={
         **_elementwise("jnp"),
         "atan2": "jnp.arctan2({0}, {1})",
