@@ -176,14 +176,24 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
         ax = axes[1][col]
         for algo in algos:
             group = [r for r in runs if r["env"] == env and r["algo"] == algo and r["evals"]]
-            # Runs that stopped at the threshold (--stop-at-threshold) would cut every curve at the earliest stop.
-            full = [r for r in group if r.get("stopped_at") is None]
-            steps, mean, std, n = learning_curve(full or group)
-            if not steps:
-                continue
-            ax.plot(steps, mean, color=colors[algo], lw=1.3, label=f"{ALGO_LABEL[algo]} (n={n})")
-            ax.fill_between(steps, [m - d for m, d in zip(mean, std)], [m + d for m, d in zip(mean, std)],
-                            color=colors[algo], alpha=0.15)
+            # Every run as a thin line (a run stopped at its threshold, or still running, ends early: marked);
+            # mean ± std over seeds only where every finished full-budget run has data.
+            for r in group:
+                xs = [e["step"] for e in r["evals"]]
+                ys = [e["mean"] for e in r["evals"]]
+                ax.plot(xs, ys, color=colors[algo], lw=0.6, alpha=0.45)
+                if r.get("stopped_at") is not None or r.get("status") != "done":
+                    ax.plot(xs[-1:], ys[-1:], color=colors[algo], marker="o" if r.get("status") == "done" else ">",
+                            ms=3, alpha=0.8)
+            full = [r for r in group if r.get("stopped_at") is None and r.get("status") == "done"]
+            steps, mean, std, n = learning_curve(full)
+            label = f"{ALGO_LABEL[algo]} ({len(group)} runs"
+            label += f", mean of {n} full)" if n > 1 else ")"
+            if n > 1:
+                ax.plot(steps, mean, color=colors[algo], lw=1.6)
+                ax.fill_between(steps, [m - d for m, d in zip(mean, std)], [m + d for m, d in zip(mean, std)],
+                                color=colors[algo], alpha=0.15)
+            ax.plot([], [], color=colors[algo], label=label)
         for t in THRESHOLDS[env]:
             ax.axhline(t, color="k", ls="--", lw=0.8)
         ax.set_xlabel("env steps")
@@ -211,7 +221,8 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
         "episodes with fixed seeds, scored by the env's **original** return — BPG included. Steps to threshold "
         "is the first evaluation whose mean return reaches the threshold. Runs marked *stopped at threshold* were "
         "ended at that evaluation to save CPU (`--stop-at-threshold`, strictest threshold of the env); the "
-        "learning curves use the runs that ran their full budget. A run that never reaches it within its "
+        "curves show every run as a thin line (a dot where it stopped, an arrow where it is still running) and the "
+        "mean ± std over seeds of the runs that ran their full budget. A run that never reaches it within its "
         "budget is a failure: it counts in `seeds`, lowers `success`, and enters the median as +∞ (`> 20k` means "
         "the median run did not reach it within 20k steps). One torch thread per run, 2 runs at a time, on a "
         "shared 2-core CPU machine.",
