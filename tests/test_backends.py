@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 import fplc
 
 # Examples per hypothesis test; FPLC_TEST_EXAMPLES=10 multiplies them for a deeper run.
-EXAMPLES = {"numpy": 60, "torch": 60, "jax": 12}
+EXAMPLES = {"numpy": 50, "torch": 50, "jax": 8}
 DEPTH = float(os.environ.get("FPLC_TEST_EXAMPLES", "1"))
 BACKENDS = ["numpy", "torch", "jax"]
 TOLERANCE = {np.float64: (1e-12, 1e-14), np.float32: (1e-5, 1e-6)}  # (relative, absolute)

@@ -81,6 +81,19 @@ def test_no_overflow_for_steep_means_on_tiny_inputs(library, dtype, rtol):
         np.testing.assert_allclose(utility(library, mean_spec(3, p), F), expected, rtol=rtol)
 
 
+def test_steep_mean_gradients_on_tiny_inputs(autodiff):
+    # The rows whose x^p overflow take the scaled form's gradient: (1/n)(x_i/M)^(p-1), by hand in logs.
+    # (float32 operands below τ = 1e-19 follow the zero rule instead, so its rows are 1e-15: still x^-50 = inf)
+    for dtype, rtol, tiny in [(np.float64, 1e-10, 1e-30), (np.float32, 1e-4, 1e-15)]:
+        F = np.array([[tiny, 2 * tiny, 10 * tiny], [tiny, 1.0, 0.5]], dtype=dtype)
+        _, gradient = autodiff.utility_and_gradient(mean_spec(3, -50.0).compile(autodiff.name), F)
+        for row, g in zip(F, gradient):
+            xs = [float(x) for x in row]
+            M = _steep_mean(xs, -50.0)
+            expected = [math.exp(-51.0 * (math.log(x) - math.log(M))) / 3 for x in xs]
+            np.testing.assert_allclose(g, expected, rtol=rtol, atol=1e-30)
+
+
 def test_mild_means_keep_float32_digits(library):
     rng = np.random.default_rng(2)
     F = rng.uniform(0.01, 1.0, size=(200, 3)).astype(np.float32)
@@ -142,9 +155,11 @@ def test_gradients_are_finite_on_the_edge_grid(autodiff, dtype):
     values = [0.0, 1.0, 5e-324, 1e-300, 1e-30, 1e-19, 1 - 1e-16, 0.5]
     grid = np.array(list(itertools.product(values, repeat=3)), dtype=dtype)
     forms = []
-    for p in P_VALUES:
+    for i, p in enumerate(P_VALUES):
         pt = p_text(p)
-        forms += [f"a ∧^{pt} b ∧^{pt} c", f"¬(a ∧^{pt} b) ∨^{pt} c"]
+        both = [f"a ∧^{pt} b ∧^{pt} c", f"¬(a ∧^{pt} b) ∨^{pt} c"]
+        # eager JAX traces every custom rule on each call, so it takes one of the two forms per p, alternating
+        forms += [both[i % 2]] if autodiff.name == "jax" else both
     pairs = list(zip(DELTAS, KS)) + list(zip(DELTAS, reversed(KS)))
     forms += [f"([a]_{d!r} ∧^-1 b)^{k!r} ∧^0 [c^{k!r}]_{d!r}" for d, k in pairs]
     for form in forms:

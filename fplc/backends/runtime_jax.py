@@ -82,31 +82,35 @@ def _scaled_mean(xs, p):
 
 
 def _direct_mean(xs, p):
-    """(M_p as written, the powers x^p, their sum, the rows where a power overflowed without a zero operand).
+    """(M_p as written, the powers y^p, their sum, the operands y = x/scale they were taken of, the scale).
 
     For p ≤ -1/4, (Σ x^p / n)^(1/p) is accurate (its rounding error grows like 1/|p|, four ulps at most here)
-    and exact at zeros (0^p = inf gives inf^(1/p) = 0); it is wrong only in the overflow rows, which the callers recompute in the scaled form (under a lax.cond: only when there
-    are any, which is never in practice unless p is steep and operands tiny).
+    and exact at zeros (0^p = inf gives inf^(1/p) = 0). A power can overflow only in a row whose minimum m is
+    below (max/n)^(1/p); such a row (none, in practice, unless p is steep and operands tiny) is divided by m
+    first, which M_p allows (M_p(x/m) = M_p(x)/m) and after which no power exceeds 1. Choosing the scale per row
+    with a `where` keeps the whole mean one fused loop, which a branch (lax.cond) would not.
     """
-    powers = [x ** int(p) if p == int(p) else x**p for x in xs]  # integer powers: multiplications, one division
+    m = _functools.reduce(jnp.minimum, xs)
+    dtype = m.dtype
+    limit = 0.5 * (float(jnp.finfo(dtype).max) / len(xs)) ** (1.0 / p)  # below this x^p may overflow
+    rescale = (m < limit) & (m > 0)  # (XLA flushes subnormals, so m > 0 here means m is normal)
+    scale = jnp.where(rescale, m, 1.0)
+    ys = [jnp.where(rescale, x / scale, x) for x in xs]
+    powers = [y ** int(p) if p == int(p) else y**p for y in ys]  # integer powers: multiplications, a division
     total = sum(powers)
     v = total / len(xs)
     if p == -0.5:
         mean = jnp.square(1.0 / v)  # 1/v first: v·v can overflow where 1/v² does not
     else:
         mean = 1.0 / v if p == -1.0 else jax.lax.rsqrt(v) if p == -2.0 else v ** (1.0 / p)
-    overflow = jnp.isinf(total) & (_functools.reduce(jnp.minimum, xs) > 0)
-    return mean, powers, total, overflow
+    return mean * scale, powers, total, ys, scale
 
 
 _DIRECT_BELOW = -0.25
 
 
 def _mean(xs, p):
-    if p > _DIRECT_BELOW:
-        return _scaled_mean(xs, p)
-    mean, _, _, overflow = _direct_mean(xs, p)
-    return jax.lax.cond(overflow.any(), lambda: jnp.where(overflow, _scaled_mean(xs, p), mean), lambda: mean)
+    return _scaled_mean(xs, p) if p > _DIRECT_BELOW else _direct_mean(xs, p)[0]
 
 
 @_functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
@@ -117,28 +121,21 @@ def _and_pow(xs, p):
 @_and_pow.defjvp
 def _and_pow_jvp(p, primals, tangents):
     # ∂M/∂x_i = (1/n)(x_i / M)^(p-1), computed without transcendental functions where possible: for p ≤ -1/4 as
-    # x_i^p · (M / Σ x^p) / x_i (x_i^p · M/Σ ≤ M, so it cannot overflow), for p = 0 as M / (n x_i). XLA fuses a
-    # gradient into one loop per output element, so an expensive weight would be recomputed for every operand.
+    # y_i^p · (M_y / Σ y^p) / y_i on the (maybe rescaled) operands y (the scale cancels; y_i^p · M_y/Σ ≤ M_y,
+    # so it cannot overflow), for p = 0 as M / (n x_i). XLA fuses a gradient into one loop per output element,
+    # so an expensive weight would be recomputed for every operand.
     (xs,), (dxs,) = primals, tangents
     n = len(xs)
-
-    def powered(mean):
-        return [(x / mean) ** (p - 1.0) / n for x in xs]
-
     if p <= _DIRECT_BELOW:
-        mean, powers, total, overflow = _direct_mean(xs, p)
-        ratio = mean / total
-        weights = [t * ratio / x for t, x in zip(powers, xs)]
-
-        def careful():
-            safe = jnp.where(overflow, _scaled_mean(xs, p), mean)
-            return safe, [jnp.where(overflow, w_safe, w) for w_safe, w in zip(powered(safe), weights)]
-
-        mean, weights = jax.lax.cond(overflow.any(), careful, lambda: (mean, weights))
+        mean, powers, total, ys, scale = _direct_mean(xs, p)
+        ratio = mean / scale / total  # M_y / Σ y^p
+        weights = [t * ratio / y for t, y in zip(powers, ys)]
     else:
         mean = _scaled_mean(xs, p)
-        weights = [mean / (n * x) for x in xs] if p == 0 else powered(mean)
-    weights = _zero_rule(xs, weights)
+        weights = [mean / (n * x) for x in xs] if p == 0 else [(x / mean) ** (p - 1.0) / n for x in xs]
+    # The barrier keeps XLA from recomputing the weights (and the mean under them) for every operand inside the
+    # gradient's final copy; measured 1.6x faster on CPU for the lunar lander utility.
+    weights = jax.lax.optimization_barrier(_zero_rule(xs, weights))
     return mean, sum(w * dx for w, dx in zip(weights, dxs))
 
 

@@ -34,11 +34,18 @@ def _and_pow(xs, p):
     # recomputed in the scaled form.
     total = sum(_power(x, p) for x in xs)
     mean = _root(total / len(xs), p)
-    overflow = np.isinf(total)
-    if overflow.any():
-        overflow &= _functools.reduce(np.minimum, xs) > 0
-        if overflow.any():
-            mean = np.where(overflow, _scaled_mean(xs, p), mean)
+    inf = np.isinf(total)
+    if not inf.any():
+        return mean
+    # Rows with a zero are inf too, and right; only the others need the scaled form. Both are looked at on the
+    # inf rows alone, so a batch with a few zeros costs a few rows' work, not the batch's.
+    mean = np.array(mean)
+    sub = [np.broadcast_to(x, mean.shape)[inf] for x in xs]
+    fix = _functools.reduce(np.minimum, sub) > 0
+    if fix.any():
+        rows = np.zeros(mean.shape, dtype=bool)
+        rows[inf] = fix
+        mean[rows] = _scaled_mean([x[fix] for x in sub], p)
     return mean
 
 

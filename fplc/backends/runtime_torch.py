@@ -104,14 +104,19 @@ class _AndPow(torch.autograd.Function):
         powers = [x**p for x in xs]
         total = _functools.reduce(torch.add, powers)
         mean = _root(total / len(xs), p)
-        overflow = torch.isinf(total)
-        if bool(overflow.any()):
-            overflow &= _functools.reduce(torch.minimum, xs) > 0
-        ctx.overflow = bool(overflow.any())
-        if ctx.overflow:
-            mean = torch.where(overflow, _mean_pow(xs, p)[0], mean)
+        ctx.fix = None
+        inf = torch.isinf(total).reshape(-1)
+        if bool(inf.any()):
+            # Rows with a zero are inf too, and right; only the others need the scaled form. Both are looked at
+            # on the inf rows alone, so a batch with a few zeros costs a few rows' work, not the batch's.
+            rows = inf.nonzero().squeeze(1)
+            fix = rows[_functools.reduce(torch.minimum, [x.reshape(-1)[rows] for x in xs]) > 0]
+            if len(fix):
+                flat = mean.reshape(-1).clone()
+                flat[fix] = _mean_pow([x.reshape(-1)[fix] for x in xs], p)[0]
+                mean, ctx.fix = flat.reshape(mean.shape), fix
         ctx.direct = True
-        ctx.save_for_backward(mean, total, overflow, *xs, *powers)
+        ctx.save_for_backward(mean, total, *xs, *powers)
         return mean
 
     @staticmethod
@@ -124,15 +129,16 @@ class _AndPow(torch.autograd.Function):
             scaled = grad / n
             grads = [scaled * torch.exp((p - 1.0) * (l - c)) for l in logs]
         else:
-            mean, total, overflow, *saved = ctx.saved_tensors
+            mean, total, *saved = ctx.saved_tensors
             xs, powers = saved[:n], saved[n:]
             # (1/n)(x_i/M)^(p-1) = x_i^p · (M / Σ x^p) / x_i; x_i^p · M/Σ ≤ M keeps it from overflowing.
             ratio = grad * mean / total
             grads = [t * ratio / x for t, x in zip(powers, xs)]
-            if ctx.overflow:
-                _, logs, c = _mean_pow(xs, p)
-                grads = [torch.where(overflow, grad / n * torch.exp((p - 1.0) * (l - c)), g)
-                         for g, l in zip(grads, logs)]
+            if ctx.fix is not None:  # the rows recomputed in the scaled form take its gradient
+                _, logs, c = _mean_pow([x.reshape(-1)[ctx.fix] for x in xs], p)
+                scaled = grad.expand(mean.shape).reshape(-1)[ctx.fix] / n
+                for g, l in zip(grads, logs):
+                    g.view(-1)[ctx.fix] = scaled * torch.exp((p - 1.0) * (l - c))
         return (None,) + tuple(_zero_rule(xs, grad, grads))
 
 
