@@ -9,9 +9,10 @@ What the paper specifies, and where this file fills in what it leaves open (docs
 * Critic: ONE network with n outputs, FQ(s, a) ∈ [0, 1]^n, squashed by a **sigmoid**. FQ-values are bounded by
   construction ((1 − γ)·Q of rewards in [0, 1]), so the head states that fact instead of relying on a clip: the
   TD target built from it stays in [0, 1], and at initialisation every FQ is ≈ 0.5, away from the zero at which a
-  conjunction (p ≤ 0) of FQ-values is 0 and passes no gradient to the actor. A clipped linear head would start
-  half of its outputs below 0 and leave the actor without gradient on those samples. (`critic_head = "linear"`
-  selects the alternative; `--no-fpl` uses it, because env rewards are not fulfillments.)
+  conjunction (p ≤ 0) of FQ-values is 0. A linear head clipped into [0, 1] would start with about half of its
+  outputs at 0, where the utility is 0 whatever the other objectives do, so early actor gradients would only ever
+  push up whichever objective happens to be clipped. (`critic_head = "linear"` selects the alternative;
+  `--no-fpl` uses it, because env rewards are not fulfillments.)
 * TD target y = (1 − γ) r + γ (1 − terminated) FQ_targ(s′, π_targ(s′)); truncated steps bootstrap.
 * Losses: per objective the power mean p = 2 of |error| over the batch (the RMS), averaged over objectives, for
   L_TD and for L_FV against the observed fulfillment values FV_obs (see `fplc.runtime.replay`);

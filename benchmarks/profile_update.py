@@ -1,0 +1,110 @@
+"""Where one BPG update spends its CPU time (the profile behind docs/performance.md, "Training speed").
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/profile_update.py
+
+Times, in CPU milliseconds of this process (`time.process_time`, robust to other jobs on a shared machine), the
+parts of `fplc.runtime.bpg.update` on a Pendulum-sized batch with the authors' defaults, by running the same steps
+as `update` one part at a time; then the whole `update` for three critic sizes (the fixed cost of the small
+operations shows as the time a tiny critic still takes); then the compiled torch utility against the same formula
+written by hand; and the single-thread rate of the critic's largest matrix product.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import fplc  # noqa: E402
+from fplc.runtime import bpg  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CLOCK = time.process_time
+
+
+def batch(seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {"obs": torch.randn(100, 3, generator=g), "next_obs": torch.randn(100, 3, generator=g),
+            "action": torch.rand(100, 1, generator=g) * 2 - 1, "reward": torch.rand(100, 2, generator=g),
+            "terminated": torch.zeros(100, 1), "fv": torch.rand(100, 2, generator=g)}
+
+
+def agent(hidden=(400, 300)) -> bpg.Agent:
+    torch.manual_seed(0)
+    return bpg.Agent(3, 1, 2, np.array([-2.0]), np.array([2.0]), bpg.BPGConfig(critic_hidden=hidden))
+
+
+def parts(utility, n: int = 300) -> dict[str, float]:
+    a, b, times = agent(), batch(), collections.defaultdict(float)
+    config = a.config
+    for _ in range(n):
+        t = CLOCK()
+
+        def lap(name):
+            nonlocal t
+            now = CLOCK()
+            times[name] += now - t
+            t = now
+
+        with torch.no_grad():
+            next_fq = a.critic_target(b["next_obs"], a.actor_target(b["next_obs"]))
+            target = (1 - config.gamma) * b["reward"] + config.gamma * (1 - b["terminated"]) * next_fq
+        lap("target (actor_target + critic_target forward)")
+        fq = a.critic(b["obs"], b["action"])
+        lap("critic forward")
+        loss = bpg.rms_per_objective(target - fq) + config.alpha_fv * bpg.rms_per_objective(b["fv"] - fq)
+        lap("TD and FV losses")
+        bpg.step(a.critic_opt, a.critic_params, loss, config.max_grad_norm)
+        lap("critic backward + clip + Adam")
+        loss_a, _ = bpg.actor_loss(a, b, utility)
+        lap("actor loss forward (actor, critic, utility)")
+        bpg.step(a.actor_opt, a.actor_params, loss_a, config.max_grad_norm)
+        lap("actor backward + clip + Adam")
+        bpg.soft_update(a.actor_target_params, a.actor_params, config.polyak)
+        bpg.soft_update(a.critic_target_params, a.critic_params, config.polyak)
+        lap("polyak targets")
+    return {name: value / n * 1e3 for name, value in times.items()}
+
+
+def per_call(fn, n: int) -> float:
+    fn()
+    start = CLOCK()
+    for _ in range(n):
+        fn()
+    return (CLOCK() - start) / n * 1e3
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    utility = fplc.load(os.path.join(ROOT, "specs", "pendulum.fpl")).compile("torch").utility
+    print("one update, by part (CPU ms):")
+    for name, ms in parts(utility).items():
+        print(f"  {name:48s} {ms:6.3f}")
+    b = batch()
+    print("whole update by critic size (CPU ms):")
+    for hidden in [(400, 300), (200, 150), (40, 30)]:
+        a = agent(hidden)
+        print(f"  critic {hidden}: {per_call(lambda: bpg.update(a, b, utility), 200):6.3f}")
+    x = torch.rand(100, 2, requires_grad=True)
+
+    def compiled():
+        utility(x).mean().backward()
+
+    def by_hand():
+        y = x.clamp(0, 1)
+        (y[:, 0].square() * y[:, 1]).clamp_min(1e-30).sqrt().mean().backward()
+
+    print(f"utility angle^2 ∧^0 actuation, 100 rows, forward + backward (CPU ms): compiled "
+          f"{per_call(compiled, 2000):.3f}, by hand {per_call(by_hand, 2000):.3f}")
+    h, w = torch.randn(100, 400), torch.randn(300, 400)
+    ms = per_call(lambda: torch.nn.functional.linear(h, w), 500)
+    print(f"100×400 @ 400×300 product: {ms:.3f} CPU ms = {100 * 400 * 300 / ms / 1e6:.0f} GMAC/s")
+
+
+if __name__ == "__main__":
+    main()
