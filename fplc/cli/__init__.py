@@ -49,19 +49,27 @@ def render_diagnostics(error_or_diagnostics, source: str = "", filename: str = "
     sys.stderr.flush()
 
 
+def read_spec_text(path: Path) -> tuple[str, str]:
+    """(source, display name) of a spec argument; '-' is standard input. A missing file is a usage error (2);
+    an unreadable or binary one raises `SpecError` (FPL002), an error in the spec (1)."""
+    import fplc
+
+    if str(path) == "-":
+        return sys.stdin.read(), "<stdin>"
+    if not path.exists():
+        raise usage_error(f"no such file: {path}")
+    if path.is_dir():
+        raise usage_error(f"{path} is a directory; pass an .fpl file")
+    return fplc.read_source(path), str(path)
+
+
 def load_spec(path: Path, show_warnings: bool = True):
     """Load a spec for a command: prints its diagnostics and exits 1 on errors, 2 if the file does not exist."""
     import fplc
 
-    if str(path) != "-" and not path.exists():
-        raise usage_error(f"no such file: {path}")
-    if str(path) != "-" and path.is_dir():
-        raise usage_error(f"{path} is a directory; pass an .fpl file")
     try:
-        if str(path) == "-":
-            spec = fplc.loads(sys.stdin.read(), name="<stdin>")
-        else:
-            spec = fplc.load(path)
+        text, name = read_spec_text(path)
+        spec = fplc.loads(text, name=name)
     except fplc.SpecError as error:
         render_diagnostics(error)
         raise typer.Exit(EXIT_ERRORS) from None

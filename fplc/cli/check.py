@@ -10,7 +10,7 @@ from typing import List, Optional
 
 import typer
 
-from . import EXIT_ERRORS, EXIT_OK, app, render_diagnostics, usage_error
+from . import EXIT_ERRORS, EXIT_OK, app, read_spec_text, render_diagnostics, usage_error
 
 
 def describe_operator(kind: str, p: float) -> str:
@@ -65,15 +65,8 @@ def check(
 
     results, failed = [], False
     for path in specs:
-        if str(path) != "-" and not path.exists():
-            raise usage_error(f"no such file: {path}")
-        if str(path) != "-" and path.is_dir():
-            raise usage_error(f"{path} is a directory; pass an .fpl file")
         try:
-            if str(path) == "-":
-                text, name = sys.stdin.read(), "<stdin>"
-            else:
-                text, name = fplc.read_source(path), str(path)
+            text, name = read_spec_text(path)
             spec, diagnostics = fplc.check_text(text, name)
         except SpecError as error:  # unreadable file
             spec, diagnostics, text, name = None, error.diagnostics, error.source, error.filename

@@ -8,7 +8,7 @@ from typing import List
 
 import typer
 
-from . import EXIT_ERRORS, EXIT_OK, app, render_diagnostics, usage_error
+from . import EXIT_ERRORS, EXIT_OK, app, read_spec_text, render_diagnostics
 
 
 @app.command()
@@ -25,15 +25,12 @@ def fmt(
     unformatted = failed = False
     for path in specs:
         from_stdin = str(path) == "-"
-        if not from_stdin and not path.exists():
-            raise usage_error(f"no such file: {path}")
         try:
-            text = sys.stdin.read() if from_stdin else fplc.read_source(path)
+            text, name = read_spec_text(path)
         except fplc.SpecError as error:
             render_diagnostics(error)
             failed = True
             continue
-        name = "<stdin>" if from_stdin else str(path)
         formatted, diagnostics = format_source(text, ascii=ascii)
         if formatted is None:
             render_diagnostics(diagnostics.sorted(), text, name)
