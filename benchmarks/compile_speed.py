@@ -223,6 +223,19 @@ def _row(spec, backend, what, times, batch, difference):
             "ratio": times["compiled"] / times["hand-written"], "max_relative_difference": difference}
 
 
+def markdown(result: dict) -> str:
+    """The results as the table in docs/performance.md."""
+    lines = ["| spec | backend | measured | batch | compiled (ms) | hand-written (ms) | ratio |",
+             "|---|---|---|---:|---:|---:|---:|"]
+    def ms(value: float) -> str:
+        return f"{value:,.0f}" if value >= 100 else f"{value:.3g}"
+
+    for row in result["rows"]:
+        lines.append(f"| {row['spec']} | {row['backend']} | {row['measure']} | {row['batch']:,} | "
+                     f"{ms(row['compiled_ms'])} | {ms(row['hand_written_ms'])} | {row['ratio']:.2f} |")
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------------------------------------- main
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -231,7 +244,11 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--backends", nargs="+", default=["numpy", "torch", "jax"])
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "compile_speed.json"))
+    parser.add_argument("--table", metavar="JSON", help="Only print the markdown table of a results file.")
     args = parser.parse_args(argv)
+    if args.table:
+        print(markdown(json.loads(Path(args.table).read_text(encoding="utf-8"))))
+        return
 
     lunar = fplc.load(args.spec)
     text, sources = random_spec()
