@@ -6,7 +6,8 @@ slow by design: one numpy operation per node per call.
 Conventions that the compiled back ends share (see docs/language.md):
 * inputs are clamped into [0, 1] (critics overshoot; the formula is only defined on [0, 1]);
 * M_p with p ≤ 0 is exactly 0 when any operand is 0; M_0 is exp(mean(log x)); M_-inf is min;
-* for p < 0 the mean is computed as m · (mean((x/m)^p))^(1/p), m = min(x), so no power overflows;
+* for p < 0 the mean is computed as m · (mean((x/m)^p))^(1/p), m = min(x), with (x/m)^p = exp(p·log(x/m)),
+  so no power overflows, not even for a subnormal m;
 * [φ]_δ = min(1, (u + max(δ, 0)) / (1 + δ)): for δ < 0 the paper's formula exceeds 1 when u > 1 + δ, and a
   fulfillment above 1 has no meaning, so it saturates;
 * a fulfillment computed from signals is clamped into [0, 1] (the range proof guarantees this for signals inside
@@ -35,8 +36,9 @@ def power_mean(values: list[np.ndarray], p: float) -> np.ndarray:
         result = np.exp(np.mean(np.log(safe), axis=0))
     else:
         scale = np.where(zero, 1.0, smallest)
-        with np.errstate(over="ignore"):  # x/m overflows only for subnormal m, and then (x/m)^p = 0 is right
-            result = scale * np.mean((safe / scale) ** p, axis=0) ** (1.0 / p)
+        # (x/m)^p through logs: x/m itself overflows when m is subnormal, its logarithm never does.
+        ratio_log = np.where(zero, 0.0, np.log(safe) - np.log(scale))  # rows with a zero are 0 anyway
+        result = scale * np.mean(np.exp(p * ratio_log), axis=0) ** (1.0 / p)
     return np.where(zero, 0.0, np.minimum(result, 1.0))
 
 

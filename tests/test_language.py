@@ -218,3 +218,11 @@ def test_shipped_specs_check():
     for path in paths:
         spec = fplc.load(path)
         assert spec.leaves
+
+
+def test_subnormal_minimum_with_small_p():
+    # (x/m)^p would overflow for m = 5e-324; the interpreter goes through logs. Exact value from the definition:
+    # ((5e-324^-0.001 + 1) / 2)^(-1000).
+    spec = fplc.loads("fulfillment a, b\nutility = a ∧^-0.001 b")
+    expected = math.exp(-1000 * math.log((math.exp(-0.001 * math.log(5e-324)) + 1) / 2))
+    assert float(spec.evaluate({"a": 5e-324, "b": 1.0})["utility"]) == pytest.approx(expected, rel=1e-9)
