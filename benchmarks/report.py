@@ -28,8 +28,8 @@ ENV_ORDER = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5
 ALGO_ORDER = ("bpg", "sac", "tqc", "crossq", "ddpg")
 ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddpg": "DDPG",
               "bpg-nofpl": "BPG --no-fpl", "bpg-afv0": "BPG α_FV=0", "bpg-afv075": "BPG α_FV=0.75",
-              "bpg-afv2": "BPG α_FV=2"}
-ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2")
+              "bpg-afv2": "BPG α_FV=2", "bpg-calm": "BPG, benchmarks/specs/reacher_calm.fpl"}
+ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-calm")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot).
 THRESHOLDS = {
     "Pendulum-v1": (-170.0, -200.0),
@@ -108,7 +108,8 @@ def ablation_rows(runs: list[dict], env: str) -> list[dict]:
                 and r.get("final")]
         if not done:
             continue
-        row = {"algo": algo, "n": len(done), "steps": min(int(r["steps"]) for r in done)}
+        row = {"algo": algo, "n": len(done), "steps": min(int(r["steps"]) for r in done),
+               "to_threshold": summarize(runs, env, algo, THRESHOLDS[env][0])}
         for name in ("eval/return", "eval/utility", "fq_fv_abs_error", "fq_minus_fv_mean"):
             values = [float(r["final"][name]) for r in done if name in r["final"]]
             row[name] = (statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0,
@@ -278,20 +279,23 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                                             for r in runs)]
     if ablation_envs:
         lines += ["", "## Ablations (BPG variants)", "",
-                  "End of run, mean ± std over seeds: the env's return and the spec's utility of the deterministic "
+                  "Steps to the env's headline threshold as in the main table; end of run, mean ± std over seeds: the env's return and the spec's utility of the deterministic "
                   "policy (the runtime's evaluator: utility of the episode's average fulfillment, steps an early "
                   "termination cut off count as 0), and the critic's mean |FQ(s, a) − FV_obs| and mean "
                   "FQ − FV_obs (> 0: overestimation) over 10,000 stored transitions. `--no-fpl` learns the env's "
                   "reward with a linear critic head, so its FQ is in reward units and its error is not comparable.",
-                  "", "| env | variant | seeds | steps | return | utility | mean abs(FQ − FV_obs) | mean FQ − FV_obs |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "", "| env | variant | seeds | budget | median steps to threshold | success | return | utility "
+                  "| mean abs(FQ − FV_obs) | mean FQ − FV_obs |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
 
         def cell(v, digits):
             return "–" if v is None else f"{v[0]:.{digits}f} ± {v[1]:.{digits}f}"
 
         for env in ablation_envs:
             for row in ablation_rows(runs, env):
+                t = row["to_threshold"]
                 lines.append(f"| {env} | {ALGO_LABEL[row['algo']]} | {row['n']} | {row['steps']} "
+                             f"| {format_steps(t.median, t.budget)} | {t.successes}/{t.n} "
                              f"| {cell(row['eval/return'], 1)} | {cell(row['eval/utility'], 3)} "
                              f"| {cell(row['fq_fv_abs_error'], 3)} | {cell(row['fq_minus_fv_mean'], 3)} |")
     unfinished = [r for r in runs if r.get("status") != "done"]

@@ -43,6 +43,8 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     "bpg-afv0": {"alpha_fv": 0.0},
     "bpg-afv075": {"alpha_fv": 0.75},
     "bpg-afv2": {"alpha_fv": 2.0},
+    # An experiment on the spec, not the learner: Reacher with a stricter torque term (see the spec's comments).
+    "bpg-calm": {"spec": "benchmarks/specs/reacher_calm.fpl"},
 }
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The budgets (env steps per run) when --steps is not given.
@@ -397,10 +399,10 @@ def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
     import fplc
     from fplc.runtime import train as bpg_train
 
-    spec_path = bpg_spec(key.env)
+    variant = dict(BPG_VARIANTS[key.algo])
+    spec_path = ROOT / variant.pop("spec") if "spec" in variant else bpg_spec(key.env)
     spec = fplc.load(str(spec_path))
     out = tempfile.mkdtemp(prefix="fplc-bench-")
-    variant = dict(BPG_VARIANTS[key.algo])
     no_fpl = bool(variant.pop("no_fpl", False))
     options = bpg_train.RunOptions(spec_path=str(spec_path), env_id=key.env, steps=steps, seed=key.seed,
                                    out=out, eval_every=0, threads=1, no_fpl=no_fpl)
