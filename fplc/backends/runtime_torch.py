@@ -6,6 +6,7 @@
 #     number), which count as zero: each such operand of a mean whose row has one gets an equal share of the
 #     incoming gradient, as min would give it, and the operand of φ^k gets the gradient unchanged.
 import functools as _functools
+import math as _math
 
 import torch
 
@@ -50,16 +51,39 @@ def _eager():
     return not torch.compiler.is_compiling()
 
 
-def _zero_rule(xs, grad, grads):
+def _zero_rule(xs, grad, grads, candidates=None):
     """The gradients `grads` of a mean's operands, with every row that has an operand below ZERO_BELOW replaced by
-    the zero rule: each such operand gets an equal share of `grad`, the others 0."""
+    the zero rule: each such operand gets an equal share of `grad`, the others 0.
+
+    `candidates`, if given, is a boolean tensor true on every row that may have such an operand (from one pass
+    over the sum of powers, where the minimum of the operands would take n - 1). Outside torch.compile only the
+    affected rows are touched: a batch with a few zeros costs a few rows' work, not five passes per operand.
+    """
     tau = _ZERO_BELOW[grad.dtype]
-    zero = _functools.reduce(torch.minimum, xs) < tau
-    if _eager() and not bool(zero.any()):
+    if not _eager():
+        zero = _functools.reduce(torch.minimum, xs) < tau
+        small = [x < tau for x in xs]
+        share = grad / _functools.reduce(torch.add, [s.to(grad.dtype) for s in small]).clamp(min=1.0)
+        return [torch.where(zero, torch.where(s, share, 0.0), g) for s, g in zip(small, grads)]
+    if candidates is None:
+        candidates = _functools.reduce(torch.minimum, xs) < tau
+    rows = candidates.reshape(-1).nonzero().squeeze(1)
+    if not len(rows):
         return grads
-    small = [x < tau for x in xs]
-    share = grad / _functools.reduce(torch.add, [s.to(grad.dtype) for s in small]).clamp(min=1.0)
-    return [torch.where(zero, torch.where(s, share, 0.0), g) for s, g in zip(small, grads)]
+    shape = grads[0].shape
+    small = [x.expand(shape).reshape(-1)[rows] < tau for x in xs]
+    count = _functools.reduce(torch.add, [s.to(grad.dtype) for s in small])
+    zero = count > 0
+    rows, count, small = rows[zero], count[zero], [s[zero] for s in small]
+    if not len(rows):
+        return grads
+    share = grad.expand(shape).reshape(-1)[rows] / count
+    out = []
+    for s, g in zip(small, grads):
+        g = g.expand(shape).contiguous()  # a fresh gradient already is; a broadcast one gets its own storage
+        g.view(-1)[rows] = torch.where(s, share, 0.0)
+        out.append(g)
+    return out
 
 
 class _AndMin(torch.autograd.Function):
@@ -116,6 +140,8 @@ class _AndPow(torch.autograd.Function):
                 flat[fix] = _mean_pow([x.reshape(-1)[fix] for x in xs], p)[0]
                 mean, ctx.fix = flat.reshape(mean.shape), fix
         ctx.direct = True
+        big = torch.finfo(mean.dtype).max
+        ctx.zero_total = big if p * _math.log(_ZERO_BELOW[mean.dtype]) > _math.log(big) else 0.5 * _ZERO_BELOW[mean.dtype] ** p
         ctx.save_for_backward(mean, total, *xs, *powers)
         return mean
 
@@ -139,6 +165,9 @@ class _AndPow(torch.autograd.Function):
                 scaled = grad.expand(mean.shape).reshape(-1)[ctx.fix] / n
                 for g, l in zip(grads, logs):
                     g.view(-1)[ctx.fix] = scaled * torch.exp((p - 1.0) * (l - c))
+            # x_i < τ makes x_i^p > τ^p, so only rows whose sum of powers exceeds (half of) τ^p, or is inf, may
+            # have one: one pass over the sum, then the exact test on those rows alone.
+            return (None,) + tuple(_zero_rule(xs, grad, grads, total >= ctx.zero_total))
         return (None,) + tuple(_zero_rule(xs, grad, grads))
 
 
