@@ -51,17 +51,21 @@ def _eager():
     return not torch.compiler.is_compiling()
 
 
-def _zero_rule(xs, grad, grads, candidates=None):
+def _zero_rule(xs, grad, grads, candidates=None, minimum=None):
     """The gradients `grads` of a mean's operands, with every row that has an operand below ZERO_BELOW replaced by
     the zero rule: each such operand gets an equal share of `grad`, the others 0.
 
     `candidates`, if given, is a boolean tensor true on every row that may have such an operand (from one pass
-    over the sum of powers, where the minimum of the operands would take n - 1). Outside torch.compile only the
-    affected rows are touched: a batch with a few zeros costs a few rows' work, not five passes per operand.
+    over the sum of powers, where the minimum of the operands would take n - 1); `minimum`, if given, is that
+    minimum, already computed by the forward pass. Outside torch.compile only the
+    affected rows are touched on a large batch: a batch with a few zeros costs a few rows' work, not five passes
+    per operand. On a small batch (the trainer's) the indexing would cost more operations than it saves passes.
     """
     tau = _ZERO_BELOW[grad.dtype]
-    if not _eager():
-        zero = _functools.reduce(torch.minimum, xs) < tau
+    if not _eager() or grad.numel() < _ROWS_ABOVE:
+        zero = (_functools.reduce(torch.minimum, xs) if minimum is None else minimum) < tau
+        if _eager() and not bool(zero.any()):
+            return grads
         small = [x < tau for x in xs]
         share = grad / _functools.reduce(torch.add, [s.to(grad.dtype) for s in small]).clamp(min=1.0)
         return [torch.where(zero, torch.where(s, share, 0.0), g) for s, g in zip(small, grads)]
@@ -128,9 +132,18 @@ class _AndPow(torch.autograd.Function):
         powers = [x**p for x in xs]
         total = _functools.reduce(torch.add, powers)
         mean = _root(total / len(xs), p)
-        ctx.fix = None
+        ctx.fix = ctx.minimum = None
         inf = torch.isinf(total).reshape(-1)
-        if bool(inf.any()):
+        if total.numel() < _ROWS_ABOVE:
+            # A small batch: n - 1 minima over all rows are fewer operations than picking out the inf rows.
+            # (The minimum is kept: the zero rule in the backward pass needs it too.)
+            ctx.minimum = _functools.reduce(torch.minimum, xs)
+            fix = inf & (ctx.minimum.reshape(-1) > 0)
+            if bool(fix.any()):
+                flat, fix = mean.reshape(-1).clone(), fix.nonzero().squeeze(1)
+                flat[fix] = _mean_pow([x.reshape(-1)[fix] for x in xs], p)[0]
+                mean, ctx.fix = flat.reshape(mean.shape), fix
+        elif bool(inf.any()):
             # Rows with a zero are inf too, and right; only the others need the scaled form. Both are looked at
             # on the inf rows alone, so a batch with a few zeros costs a few rows' work, not the batch's.
             rows = inf.nonzero().squeeze(1)
@@ -167,11 +180,14 @@ class _AndPow(torch.autograd.Function):
                     g.view(-1)[ctx.fix] = scaled * torch.exp((p - 1.0) * (l - c))
             # x_i < τ makes x_i^p > τ^p, so only rows whose sum of powers exceeds (half of) τ^p, or is inf, may
             # have one: one pass over the sum, then the exact test on those rows alone.
+            if ctx.minimum is not None:
+                return (None,) + tuple(_zero_rule(xs, grad, grads, minimum=ctx.minimum))
             return (None,) + tuple(_zero_rule(xs, grad, grads, total >= ctx.zero_total))
         return (None,) + tuple(_zero_rule(xs, grad, grads))
 
 
 _DIRECT_BELOW = -0.25
+_ROWS_ABOVE = 1 << 14  # batches of at least this many rows handle rare rows by indexing them, smaller ones by masks
 
 
 def _root(v, p):
