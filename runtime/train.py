@@ -131,6 +131,7 @@ class Progress:
     fulfillment: dict[str, float]  # last finished episode's mean fulfillment per leaf
     last_return: float | None
     last_eval: dict | None
+    last_eval_step: int | None
 
 
 class Trainer:
@@ -167,6 +168,7 @@ class Trainer:
         self.last_fulfillment: dict[str, float] = {}
         self.last_return: float | None = None
         self.last_eval: dict | None = None
+        self.last_eval_step: int | None = None
         self.elapsed = 0.0  # training wall time before this process (resumed runs)
         self.obs = self.env.reset(seed=seed)
         self.episode = EpisodeStats(r_sum=np.zeros(len(spec.leaves)))
@@ -247,6 +249,7 @@ class Trainer:
             "eval/utility": float(np.mean(utilities)),
             **{f"eval/fulfillment/{leaf}": float(v) for leaf, v in zip(leaves, mean_r)},
         }
+        self.last_eval_step = self.step
         self._write_row("eval", self.last_eval)
         return self.last_eval
 
@@ -339,6 +342,7 @@ class Trainer:
             "last_fulfillment": self.last_fulfillment,
             "last_return": self.last_return,
             "last_eval": self.last_eval,
+            "last_eval_step": self.last_eval_step,
             "elapsed": self.wall_time(),
             "agent": self.agent.state_dict_full(),
             "buffer": self.buffer.state_dict(),
@@ -371,6 +375,7 @@ class Trainer:
         self.step, self.episodes, self.u_last = state["step"], state["episodes"], state["u_last"]
         self.last_metrics, self.last_fulfillment = state["last_metrics"], state["last_fulfillment"]
         self.last_return, self.last_eval, self.elapsed = state["last_return"], state["last_eval"], state["elapsed"]
+        self.last_eval_step = state["last_eval_step"]
         self.agent.load_state_dict_full(state["agent"])
         self.buffer.load_state_dict(state["buffer"])
         self.rng.bit_generator.state = state["rng"]
@@ -426,7 +431,7 @@ class Trainer:
 
     def progress(self) -> Progress:
         return Progress(self.step, self.options.steps, self.rate(), self.episodes, self.u_last,
-                        self.last_fulfillment, self.last_return, self.last_eval)
+                        self.last_fulfillment, self.last_return, self.last_eval, self.last_eval_step)
 
     def _close_logs(self) -> None:
         if self._file is not None:

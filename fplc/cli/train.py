@@ -67,7 +67,7 @@ class _Lines:
     def __call__(self, p) -> None:
         if p.last_eval is not None and p.last_eval is not self.seen:
             self.seen = p.last_eval
-            err.print(f"step {p.step}/{p.total}  {p.steps_per_s:.0f} steps/s  eval return "
+            err.print(f"step {p.last_eval_step}/{p.total}  {p.steps_per_s:.0f} steps/s  eval return "
                       f"{p.last_eval['eval/return']:.1f}  utility {p.last_eval['eval/utility']:.3f}  "
                       f"{_fulfillment_text(p.fulfillment)}")
 
