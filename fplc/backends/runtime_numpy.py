@@ -32,15 +32,22 @@ def _and_pow(xs, p):
     # ulps at most here) and exact at zeros (0^p = inf gives inf^(1/p) = 0). It is wrong only where some x^p
     # overflows without a zero operand; those rows (none, in practice, unless p is steep and operands tiny) are
     # recomputed in the scaled form.
-    total = sum(_power(x, p) for x in xs)
-    mean = _root(total / len(xs), p)
+    total = _power(xs[0], p)
+    for x in xs[1:]:
+        y = _power(x, p)
+        if y.shape == total.shape and y.dtype == total.dtype:
+            total += y  # in place: the powers are fresh arrays, and a new one per sum costs an allocation
+        else:
+            total = total + y
+    mean = _root(total, p, len(xs))
     inf = np.isinf(total)
     if not inf.any():
         return mean
     # Rows with a zero are inf too, and right; only the others need the scaled form. Both are looked at on the
     # inf rows alone, so a batch with a few zeros costs a few rows' work, not the batch's.
-    mean = np.array(mean)
-    sub = [np.broadcast_to(x, mean.shape)[inf] for x in xs]
+    mean = np.asarray(mean)
+    where = np.nonzero(inf) if inf.ndim else inf  # once, rather than a scan of the mask per operand
+    sub = [np.broadcast_to(x, mean.shape)[where] for x in xs]
     fix = _functools.reduce(np.minimum, sub) > 0
     if fix.any():
         rows = np.zeros(mean.shape, dtype=bool)
@@ -60,9 +67,11 @@ def _power(x, p):
     return 1.0 / np.sqrt(x) if p == -0.5 else x**p
 
 
-def _root(v, p):
+def _root(total, p, n):
+    """(total / n)^(1/p), with the division by n folded into the root where that saves a pass."""
     if p == -1.0:
-        return 1.0 / v
+        return n / total
+    v = total / n
     if p == -2.0:
         return 1.0 / np.sqrt(v)
     return (1.0 / v) ** 2 if p == -0.5 else v ** (1.0 / p)  # 1/v first: v·v can overflow where 1/v² does not
