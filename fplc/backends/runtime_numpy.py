@@ -39,7 +39,7 @@ def _and_pow(xs, p):
             total += y  # in place: the powers are fresh arrays, and a new one per sum costs an allocation
         else:
             total = total + y
-    mean = _root(total, p, len(xs))
+    mean = _root(total / len(xs), p)
     inf = np.isinf(total)
     if not inf.any():
         return mean
@@ -67,11 +67,9 @@ def _power(x, p):
     return 1.0 / np.sqrt(x) if p == -0.5 else x**p
 
 
-def _root(total, p, n):
-    """(total / n)^(1/p), with the division by n folded into the root where that saves a pass."""
+def _root(v, p):
     if p == -1.0:
-        return n / total
-    v = total / n
+        return 1.0 / v  # not n / total: the same rounding as the formula written out, (Σ x^p / n)^(1/p)
     if p == -2.0:
         return 1.0 / np.sqrt(v)
     return (1.0 / v) ** 2 if p == -0.5 else v ** (1.0 / p)  # 1/v first: v·v can overflow where 1/v² does not
