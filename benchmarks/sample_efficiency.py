@@ -437,6 +437,10 @@ def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
     finally:
         trainer.env.close()
         trainer.eval_env.close()
+        import shutil
+
+        # `start` always makes a run directory (config.json, spec.fpl); this harness keeps its results in the JSON.
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def bpg_final_metrics(trainer, samples: int = 10_000) -> dict:
