@@ -7,7 +7,7 @@ Conventions that the compiled back ends share (see docs/language.md):
 * inputs are clamped into [0, 1] (critics overshoot; the formula is only defined on [0, 1]);
 * M_p with p ≤ 0 is exactly 0 when any operand is 0; M_0 is exp(mean(log x)); M_-inf is min;
 * for p < 0 the mean is computed as m · (mean((x/m)^p))^(1/p), m = min(x), with (x/m)^p = exp(p·log(x/m)),
-  so no power overflows, not even for a subnormal m;
+  so no power overflows, not even for a subnormal m, and through expm1/log1p, so a p near 0 does not cancel;
 * [φ]_δ = min(1, (u + max(δ, 0)) / (1 + δ)): for δ < 0 the paper's formula exceeds 1 when u > 1 + δ, and a
   fulfillment above 1 has no meaning, so it saturates;
 * a fulfillment computed from signals is clamped into [0, 1] (the range proof guarantees this for signals inside
@@ -38,7 +38,8 @@ def power_mean(values: list[np.ndarray], p: float) -> np.ndarray:
         scale = np.where(zero, 1.0, smallest)
         # (x/m)^p through logs: x/m itself overflows when m is subnormal, its logarithm never does.
         ratio_log = np.where(zero, 0.0, np.log(safe) - np.log(scale))  # rows with a zero are 0 anyway
-        result = scale * np.mean(np.exp(p * ratio_log), axis=0) ** (1.0 / p)
+        # expm1/log1p: for |p| small, every (x/m)^p is within a few ulps of 1 and the plain mean would cancel.
+        result = scale * np.exp(np.log1p(np.mean(np.expm1(p * ratio_log), axis=0)) / p)
     return np.where(zero, 0.0, np.minimum(result, 1.0))
 
 

@@ -226,3 +226,13 @@ def test_subnormal_minimum_with_small_p():
     spec = fplc.loads("fulfillment a, b\nutility = a ∧^-0.001 b")
     expected = math.exp(-1000 * math.log((math.exp(-0.001 * math.log(5e-324)) + 1) / 2))
     assert float(spec.evaluate({"a": 5e-324, "b": 1.0})["utility"]) == pytest.approx(expected, rel=1e-9)
+
+
+def test_small_p_does_not_cancel():
+    # 1 − M_p(1, 1 − ε) ≈ ε/2 for small |p|; a plain mean of (x/m)^p ≈ 1 loses most digits of that difference.
+    spec = fplc.loads("fulfillment f\nutility = 0 ∨^-0.00390625 f")
+    eps = 1.0 - (1.0 - 1e-12)  # the ε that float64 actually represents
+    p = -0.00390625
+    expected = 1.0 - math.exp(math.log1p(math.expm1(p * math.log1p(-eps)) / 2) / p)
+    assert float(spec.evaluate({"f": 1e-12})["utility"]) == pytest.approx(expected, rel=1e-6)
+    assert expected == pytest.approx(eps / 2, rel=1e-3)
