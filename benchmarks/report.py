@@ -307,8 +307,10 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                          f"{last} of {r['steps']} steps evaluated")
     lines += ["", "## Coverage", "",
               "Finished seeds per (env, algorithm); the issue asks for 5 BPG seeds everywhere, all five algorithms "
-              "× 5 seeds on Pendulum, and at least 2 seeds per baseline elsewhere. CrossQ runs at ≈15 env steps/s "
-              "on this CPU, so it gets fewer seeds.", "",
+              "× 5 seeds on Pendulum, and at least 2 seeds per baseline elsewhere; a 0 is a run not done yet (the "
+              "harness resumes: rerun the sweep command). With the zoo's settings CrossQ is cheap on Pendulum "
+              "(256-wide critics) but runs at ≈15 env steps/s on this CPU elsewhere (the lander's defaults, "
+              "2048-wide critics on MuJoCo).", "",
               "| env | " + " | ".join(ALGO_LABEL[a] for a in ALGO_ORDER) + " |",
               "|---|" + "---|" * len(ALGO_ORDER)]
     for env in envs:
