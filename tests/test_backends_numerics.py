@@ -81,6 +81,15 @@ def test_no_overflow_for_steep_means_on_tiny_inputs(library, dtype, rtol):
         np.testing.assert_allclose(utility(library, mean_spec(3, p), F), expected, rtol=rtol)
 
 
+def test_no_overflow_just_past_the_float32_power_limit(library):
+    # 0.125^-50 = 2^150 overflows float32 although 0.125 is not tiny: the rescaling limit must cover it
+    # (JAX once computed a mean of 0 here, and a NaN gradient through a ¬ above it).
+    rows = [[0.125, 1.0], [0.16, 1.0], [0.17, 1.0], [0.2, 1.0], [0.09, 0.5]]
+    F = np.array(rows, dtype=np.float32)
+    expected = [_steep_mean([float(x) for x in row], -50.0) for row in F]
+    np.testing.assert_allclose(utility(library, mean_spec(2, -50.0), F), expected, rtol=1e-5)
+
+
 def test_steep_mean_gradients_on_tiny_inputs(autodiff):
     # The rows whose x^p overflow take the scaled form's gradient: (1/n)(x_i/M)^(p-1), by hand in logs.
     # (float32 operands below τ = 1e-19 follow the zero rule instead, so its rows are 1e-15: still x^-50 = inf)

@@ -92,7 +92,9 @@ def _direct_mean(xs, p):
     """
     m = _functools.reduce(jnp.minimum, xs)
     dtype = m.dtype
-    limit = 0.5 * (float(jnp.finfo(dtype).max) / len(xs)) ** (1.0 / p)  # below this x^p may overflow
+    # x^p (p < 0) overflows the sum once x < (max/n)^(1/p); the margin must push the limit UP (rescaling a row
+    # that did not need it is harmless, missing one gives inf and a mean of 0).
+    limit = 2.0 * (float(jnp.finfo(dtype).max) / len(xs)) ** (1.0 / p)
     rescale = (m < limit) & (m > 0)  # (XLA flushes subnormals, so m > 0 here means m is normal)
     scale = jnp.where(rescale, m, 1.0)
     ys = [jnp.where(rescale, x / scale, x) for x in xs]
