@@ -81,6 +81,12 @@ def test_no_overflow_for_steep_means_on_tiny_inputs(library, dtype, rtol):
         np.testing.assert_allclose(utility(library, mean_spec(3, p), F), expected, rtol=rtol)
 
 
+def test_negative_zero_is_a_zero(library):
+    # (-0.0)^-1 = -inf: a negative zero (e.g. clip of 0 · -2) next to a +0 once gave inf - inf = NaN.
+    F = np.array([[0.0, -0.0], [0.5, -0.0], [-0.0, -0.0]])
+    np.testing.assert_array_equal(utility(library, mean_spec(2, -1.0), F), [0.0, 0.0, 0.0])
+
+
 def test_no_overflow_just_past_the_float32_power_limit(library):
     # 0.125^-50 = 2^150 overflows float32 although 0.125 is not tiny: the rescaling limit must cover it
     # (JAX once computed a mean of 0 here, and a NaN gradient through a ¬ above it).

@@ -13,7 +13,14 @@ def _leaves(F, n):
         F = F.astype(np.float64)
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {F.shape}")
-    return np.clip(F, 0.0, 1.0)
+    return _nonnegative_zero(np.clip(F, 0.0, 1.0))
+
+
+def _nonnegative_zero(x):
+    # clip keeps -0.0, and (-0.0)^p = -inf for odd negative p: a mean of (+0, -0) would be inf - inf = NaN.
+    # Adding +0.0 maps -0.0 to +0.0 and changes nothing else.
+    x += 0.0
+    return x
 
 
 def _full(F, value):
@@ -123,13 +130,13 @@ def _signal(signals, name, size):
 def _given(signals, name, size):
     if name not in signals:
         raise KeyError(f"fulfillment `{name}` is supplied by the caller; pass its value under `{name}`")
-    value = np.clip(_signal(signals, name, size), 0.0, 1.0)
+    value = _nonnegative_zero(np.clip(_signal(signals, name, size), 0.0, 1.0))
     return value if size is not None else value[..., None]
 
 
 def _computed(value):
     # A definition is NaN only for signals outside their declared ranges: it counts as not fulfilled.
-    return np.clip(np.nan_to_num(value, nan=0.0), 0.0, 1.0)
+    return _nonnegative_zero(np.clip(np.nan_to_num(value, nan=0.0), 0.0, 1.0))
 
 
 def _column(value, width):

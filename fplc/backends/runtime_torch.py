@@ -30,7 +30,9 @@ class _Unit(torch.autograd.Function):
 
     @staticmethod
     def forward(F):
-        return F.clamp(0.0, 1.0)
+        # clamp keeps -0.0, and (-0.0)^p = -inf for odd negative p, so a mean of (+0, -0) would be NaN;
+        # adding +0.0 maps -0.0 to +0.0 and changes nothing else.
+        return F.clamp(0.0, 1.0).add_(0.0)
 
     @staticmethod
     def setup_context(ctx, inputs, output):
@@ -275,13 +277,13 @@ def _signal(signals, name, size):
 def _given(signals, name, size):
     if name not in signals:
         raise KeyError(f"fulfillment `{name}` is supplied by the caller; pass its value under `{name}`")
-    value = _signal(signals, name, size).clamp(0.0, 1.0)
+    value = _signal(signals, name, size).clamp(0.0, 1.0).add_(0.0)  # +0.0: no -0.0 (see _Unit)
     return value if size is not None else value[..., None]
 
 
 def _computed(value):
     # A definition is NaN only for signals outside their declared ranges: it counts as not fulfilled.
-    return torch.nan_to_num(value, nan=0.0).clamp(0.0, 1.0)
+    return torch.nan_to_num(value, nan=0.0).clamp(0.0, 1.0).add_(0.0)  # +0.0: no -0.0 (see _Unit)
 
 
 def _column(value, width):
