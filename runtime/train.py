@@ -467,23 +467,29 @@ def start(options: RunOptions, spec, config: BPGConfig | None = None) -> Trainer
     return trainer
 
 
-def resume(run_dir: str | Path, steps: int | None = None, threads: int | None = None) -> tuple[Trainer, int]:
-    """The trainer of `run_dir` as its checkpoint left it; `steps` may extend the run. Returns (trainer, csv bytes)."""
+def _load_run(run_dir: Path, missing: str):
+    """(checkpoint state, RunOptions, Spec, BPGConfig) of a run directory; TrainError `missing` if it has none."""
     import torch
     import fplc
 
-    run_dir = Path(run_dir)
     path = run_dir / CHECKPOINT
     if not path.exists():
-        raise TrainError(f"{run_dir} has no {CHECKPOINT} to resume from")
+        raise TrainError(missing)
     state = torch.load(path, weights_only=False)
     options = RunOptions(**state["options"])
+    spec = fplc.loads((run_dir / "spec.fpl").read_text(encoding="utf-8"), name=str(run_dir / "spec.fpl"))
+    config = BPGConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()})
+    return state, options, spec, config
+
+
+def resume(run_dir: str | Path, steps: int | None = None, threads: int | None = None) -> tuple[Trainer, int]:
+    """The trainer of `run_dir` as its checkpoint left it; `steps` may extend the run. Returns (trainer, csv bytes)."""
+    run_dir = Path(run_dir)
+    state, options, spec, config = _load_run(run_dir, f"{run_dir} has no {CHECKPOINT} to resume from")
     if steps is not None:
         options.steps = steps
     if threads is not None:
         options.threads = threads
-    spec = fplc.loads((run_dir / "spec.fpl").read_text(encoding="utf-8"), name=str(run_dir / "spec.fpl"))
-    config = BPGConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()})
     trainer = Trainer(options, config, spec, run_dir)
     trainer.load(state)
     return trainer, state["metrics_bytes"]
@@ -513,17 +519,10 @@ class EpisodeReport:
 def rollout(run_dir: str | Path, episodes: int = 5, video: str | None = None, seed: int | None = None,
             noise: float = 0.0) -> list[EpisodeReport]:
     """Run a saved policy deterministically; optionally record a video (.mp4 needs imageio-ffmpeg, .gif does not)."""
-    import torch
-    import fplc
-
     run_dir = Path(run_dir)
-    path = run_dir / CHECKPOINT
-    if not path.exists():
-        raise TrainError(f"{run_dir} has no {CHECKPOINT}: is it a run directory of `fplc train`?")
-    state = torch.load(path, weights_only=False)
-    options = RunOptions(**state["options"])
-    spec = fplc.loads((run_dir / "spec.fpl").read_text(encoding="utf-8"), name=str(run_dir / "spec.fpl"))
-    config = BPGConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in state["config"].items()})
+    state, options, spec, config = _load_run(
+        run_dir, f"{run_dir} has no {CHECKPOINT}: is it a run directory of `fplc train`?"
+    )
     fns = SpecFunctions(spec, training=None)
     if video:
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # pygame renders off-screen; no display needed
