@@ -129,17 +129,25 @@ def build(source: str, **names):
 
 
 # ---------------------------------------------------------------------------------------------- timing
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+clock = CLOCKS["cpu"]
+
+
 def best(functions: dict, repeats: int, number: int = 1) -> dict:
-    """Best-of-`repeats` seconds per call of each function, runs interleaved across the functions."""
+    """Best-of-`repeats` seconds per call of each function, runs interleaved across the functions.
+
+    The clock is the process's CPU time by default: every library runs on one thread here, so CPU time is the
+    work done, and it does not count the time the scheduler gives to other jobs on a shared machine (wall time
+    on a loaded 2-core VM moved single numbers by ±20 %). `--clock wall` measures elapsed time instead."""
     times = {name: math.inf for name in functions}
     for f in functions.values():  # warm up (and compile, for jit)
         f()
     for _ in range(repeats):
         for name, f in functions.items():
-            start = time.perf_counter()
+            start = clock()
             for _ in range(number):
                 f()
-            times[name] = min(times[name], (time.perf_counter() - start) / number)
+            times[name] = min(times[name], (clock() - start) / number)
     return times
 
 
@@ -244,12 +252,16 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--backends", nargs="+", default=["numpy", "torch", "jax"])
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "compile_speed.json"))
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu",
+                        help="cpu: process CPU time (default; robust to other jobs on the machine); wall: elapsed")
     parser.add_argument("--table", metavar="JSON", help="Only print the markdown table of a results file.")
     args = parser.parse_args(argv)
     if args.table:
         print(markdown(json.loads(Path(args.table).read_text(encoding="utf-8"))))
         return
 
+    global clock
+    clock = CLOCKS[args.clock]
     lunar = fplc.load(args.spec)
     text, sources = random_spec()
     namespaces = {"np": {"np": np}}
@@ -280,6 +292,7 @@ def main(argv=None) -> None:
             versions[library] = sys.modules[library].__version__
     result = {
         "command": "OMP_NUM_THREADS=1 .venv/bin/python benchmarks/compile_speed.py " + " ".join(argv or sys.argv[1:]),
+        "clock": args.clock,
         "threads": {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"), "XLA_FLAGS": os.environ.get("XLA_FLAGS")},
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
                     "load_average": os.getloadavg()},

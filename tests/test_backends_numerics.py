@@ -141,6 +141,45 @@ def test_outputs_stay_in_the_cube(library, dtype):
         assert ((value >= 0.0) & (value <= 1.0)).all(), (p, delta, k)
 
 
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64])
+def test_offsets_of_one_never_exceed_one(library, dtype):
+    # The code generator leaves (u + δ)/(1 + δ) uncapped where 1 + δ rounds to its own divisor in every dtype;
+    # the other δ are capped. Either way [1]_δ must be at most 1, so that ¬ of it is not negative.
+    rng = np.random.default_rng(5)
+    if library.name != "numpy" and dtype == np.float16:
+        pytest.skip("half precision is tested on numpy")
+    for delta in [float(d) for d in rng.uniform(1e-6, 1.0, size=40)] + [0.1, 0.5, 0.3, 1e-3]:
+        spec = fplc.loads(f"fulfillment a, b\nutility = ¬[a]_{delta!r} ∨^-1 [b]_{delta!r}")
+        nodes = fplc.loads(f"fulfillment a\nlet o = [a]_{delta!r}\nutility = o").compile(library.name)
+        F = np.array([[1.0, 1.0], [1 - 1e-7, 0.0]], dtype=dtype)
+        value = utility(library, spec, F)
+        assert ((value >= 0.0) & (value <= 1.0)).all(), delta
+        assert library.numpy(nodes.nodes(library.array(F[:, :1]))["o"]).max() <= 1.0, delta
+
+
+def test_large_batches_match_small_ones(library):
+    # numpy evaluates a large batch in blocks of rows; every value must be the one a small batch gives, for any
+    # batch shape, for nodes too, and with zeros, -0.0, NaN and values outside [0, 1] in some of the blocks.
+    spec = fplc.loads("fulfillment a, b, c, d\nlet both = a ∧^0 [b]_0.1\n"
+                      "utility = (both ∧^-1 ¬c) ∧^-2 (d ∨^-0.5 a)")
+    compiled = spec.compile(library.name)
+    rng = np.random.default_rng(6)
+    F = rng.uniform(size=(3, 50_000, 4)).astype(np.float32)
+    F[0, 10] = [0.0, -0.0, 0.5, 1.0]
+    F[1, 70] = [np.nan, 0.5, 0.5, 0.5]
+    F[2, 49_999] = [1.5, -0.5, 0.5, 0.0]
+    F[1, 123:200, 0] = 0.0
+    whole = library.numpy(compiled.utility(library.array(F)))
+    assert whole.shape == (3, 50_000)
+    pieces = np.stack([np.concatenate([library.numpy(compiled.utility(library.array(F[i, j:j + 1000])))
+                                       for j in range(0, 50_000, 1000)]) for i in range(3)])
+    np.testing.assert_array_equal(whole, pieces)
+    nodes = compiled.nodes(library.array(F[2]))
+    np.testing.assert_array_equal(library.numpy(nodes["utility"]), whole[2])
+    np.testing.assert_array_equal(library.numpy(nodes["both"])[:1000],
+                                  library.numpy(compiled.nodes(library.array(F[2, :1000]))["both"]))
+
+
 def test_inputs_outside_the_cube_are_clamped(library):
     spec = fplc.loads("fulfillment a, b\nutility = [a]_0.2 ∧^-1 b^0.5")
     F = np.array([[1.3, -0.2], [-5.0, 0.5], [0.4, 7.0], [np.inf, -np.inf]])

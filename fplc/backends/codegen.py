@@ -143,9 +143,10 @@ class _Formulas:
             return operand
         if delta > 0:
             # (u + δ)/(1 + δ) is accurate for small u (1 − (1 − u)/(1 + δ) is not) but may round an ulp above 1 at
-            # u = 1: it is loose (capped where that matters).
+            # u = 1, unless 1 + δ is computed exactly as the constant it is divided by (see _offset_is_tight).
+            # A loose value is capped where that matters.
             return self.temp(f"({operand} + {_literal(delta)}) / {_literal(1.0 + delta)}", f"[·]_{delta:g}",
-                             loose=True)
+                             loose=operand in self.loose or not _offset_is_tight(delta))
         return self.temp(self.target.cap.format(f"{operand} / {_literal(1.0 + delta)}"), f"[·]_{delta:g}")
 
     def mean(self, node: ir.Mean) -> str | float:
@@ -170,6 +171,19 @@ class _Formulas:
             # A mean lies between its operands' min and max, so it is loose only if an operand is.
             result = self.temp(call, _describe(node), loose=any(o in self.loose for o in operands))
         return self.negate(result) if negate else result
+
+
+def _offset_is_tight(delta: float) -> bool:
+    """True if (u + δ)/(1 + δ) cannot exceed 1 for u ≤ 1 in float16, float32 and float64.
+
+    Rounding is monotonic, so u ≤ 1 gives fl(u + δ) ≤ fl(1 + δ); if that equals the divisor, the constant 1 + δ
+    rounded to the array's dtype, the correctly rounded quotient is at most 1. Where some dtype rounds the two
+    differently (about one δ in six for float32), the offset is loose and capped where that matters. (Half
+    precision in torch computes in float32 and rounds the result, which keeps it ≤ 1.)
+    """
+    import numpy as np
+
+    return all(t(1.0) + t(delta) == t(1.0 + delta) for t in (np.float16, np.float32, np.float64))
 
 
 def _describe(node: ir.Mean) -> str:
@@ -285,7 +299,7 @@ def _formula_function(spec, target: Target, name: str, roots: list, doc: str, na
     results = [emitter.capped(emitter.value(root)) for root in roots]
     results = [emitter.array(r) for r in results]
     used = sorted({int(v[1:]) for v in emitter.values.values() if isinstance(v, str) and v[:1] == "x"})
-    body = [f"F = _leaves(F, {n})"]
+    body = [] if target.blocked else [f"F = _leaves(F, {n})"]
     if used and target.split:
         leaves = [f"x{i}" if i in used else "_" for i in range(n)]
         body.append(f"{', '.join(leaves)}{',' if n == 1 else ''} = {target.split.format('F')}")
@@ -298,6 +312,10 @@ def _formula_function(spec, target: Target, name: str, roots: list, doc: str, na
     body += _live(emitter.lines, ret) + [ret]
     if target.context:
         body = [f"with {target.context}:"] + _indent(body)
+    if target.blocked:
+        # The formula is a function of rows; the entry point clamps once and runs it block by block.
+        return ([f"def {name}(F):", f'    """{doc}"""', f"    return _by_blocks(_{name}_rows, _leaves(F, {n}))",
+                 "", "", f"def _{name}_rows(F):"] + _indent(body))
     return [f"def {name}(F):", f'    """{doc}"""'] + _indent(body)
 
 

@@ -13,7 +13,57 @@ def _leaves(F, n):
         F = F.astype(np.float64)
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {F.shape}")
-    return _nonnegative_zero(np.clip(F, 0.0, 1.0))
+    if F.size and not _in_unit_cube(F):
+        F = np.clip(F, 0.0, 1.0)  # keeps NaN, and -0.0: only a sum of powers minds that, and _and_pow repairs it
+    return F
+
+
+_ONE_BITS = {np.dtype(t): (np.dtype(u), np.array(1, t).view(u)[()])
+             for t, u in [(np.float16, np.uint16), (np.float32, np.uint32), (np.float64, np.uint64)]}
+
+
+def _in_unit_cube(F):
+    # One read-only pass instead of a clip that writes a copy. Read as unsigned integers, the floats +0 … 1 are
+    # exactly the bit patterns 0 … bits(1.0); negative numbers (-0.0 included) and NaN lie above, so a single
+    # integer maximum tests the whole range.
+    if F.dtype not in _ONE_BITS:
+        return bool(F.min() >= 0.0 and F.max() <= 1.0)
+    unsigned, one = _ONE_BITS[F.dtype]
+    return bool(F.view(unsigned).max() <= one)
+
+
+def _by_blocks(rows_function, F):
+    """rows_function(F) for a (..., n) array, evaluated on blocks of rows when the batch is large.
+
+    numpy reads and writes a whole array per operation; a formula of k operations over a million rows streams
+    k arrays through memory, and columns of a wide F are read with a stride of a cache line per element. On
+    blocks of about a mebibyte of F the operands and temporaries stay in the cache (2-2.5x faster on the
+    benchmarks in docs/performance.md). Every operation is row-wise, so blocks give the same values.
+    """
+    block = _block_rows(F)
+    batch = F.shape[:-1]
+    if F.ndim < 2 or F.size < 2 * block * F.shape[-1]:
+        return rows_function(F)
+    rows = F.reshape(-1, F.shape[-1])
+    total = rows.shape[0]
+    first = rows_function(rows[:block])
+    single = not isinstance(first, dict)
+    parts = {"": first} if single else first
+    out = {k: np.empty((total,) + np.shape(v)[1:], dtype=np.result_type(v)) for k, v in parts.items()}
+    for k, v in parts.items():
+        out[k][:block] = v
+    for start in range(block, total, block):
+        part = rows_function(rows[start:start + block])
+        for k, v in ({"": part} if single else part).items():
+            out[k][start:start + block] = v
+    out = {k: v.reshape(batch + v.shape[1:]) for k, v in out.items()}
+    return out[""] if single else out
+
+
+def _block_rows(F):
+    # About 1 MiB of F per block (measured best at 8k rows of 32 float32 leaves and 16k-64k rows of 5), so that
+    # a block's temporaries (a few tens of KiB each) stay in the core's cache.
+    return 1 << max(12, min(16, ((1 << 20) // max(1, F.shape[-1] * F.itemsize)).bit_length() - 1))
 
 
 def _nonnegative_zero(x):
@@ -33,12 +83,14 @@ def _and_min(xs):
 
 def _and_pow(xs, p):
     """M_p for finite p ≤ 0."""
+    if p == 0:
+        return _geometric_mean(xs)
     if p > _DIRECT_BELOW:
         return _scaled_mean(xs, p)
     # For p ≤ -1/4 the mean as written, (Σ x^p / n)^(1/p), is accurate (its rounding error grows like 1/|p|, four
-    # ulps at most here) and exact at zeros (0^p = inf gives inf^(1/p) = 0). It is wrong only where some x^p
-    # overflows without a zero operand; those rows (none, in practice, unless p is steep and operands tiny) are
-    # recomputed in the scaled form.
+    # ulps at most here) and exact at zeros (0^p = inf gives inf^(1/p) = 0). It is wrong only where the sum is
+    # not finite: a power overflowed without a zero operand (none, in practice, unless p is steep and operands
+    # tiny), or +0 and -0 met (inf - inf), or an operand is NaN. Only those rows are looked at again.
     total = _power(xs[0], p)
     for x in xs[1:]:
         y = _power(x, p)
@@ -47,19 +99,40 @@ def _and_pow(xs, p):
         else:
             total = total + y
     mean = _root(total / len(xs), p)
-    inf = np.isinf(total)
-    if not inf.any():
+    return _repair(mean, ~np.isfinite(total), xs, p)
+
+
+def _geometric_mean(xs):
+    # The product's n-th root: a product of floats in [0, 1] is exact to n - 1 roundings while it stays a
+    # normal number, and the root divides that relative error by n (more accurate than a mean of logs, and
+    # n - 1 multiplications instead of n logarithms). Rows whose product falls below the smallest normal
+    # number (exact zeros, or an underflow of many small operands) are looked at again.
+    product = xs[0] * xs[1] if len(xs) > 1 else np.array(xs[0], copy=True)
+    for x in xs[2:]:
+        if x.shape == product.shape:
+            product *= x
+        else:
+            product = product * x
+    mean = np.sqrt(product) if len(xs) == 2 else product ** (1.0 / len(xs))
+    return _repair(mean, ~(product >= np.finfo(product.dtype).tiny), xs, 0.0)
+
+
+def _repair(mean, suspect, xs, p):
+    """`mean` with its `suspect` rows recomputed: 0 where an operand is ±0, NaN where one is NaN, and the
+    scaled form (which neither overflows nor underflows) elsewhere. Only the suspect rows are looked at, so a
+    batch with a few zeros costs a few rows' work, not the batch's."""
+    if not suspect.any():
         return mean
-    # Rows with a zero are inf too, and right; only the others need the scaled form. Both are looked at on the
-    # inf rows alone, so a batch with a few zeros costs a few rows' work, not the batch's.
-    mean = np.asarray(mean)
-    where = np.nonzero(inf) if inf.ndim else inf  # once, rather than a scan of the mask per operand
+    if not (isinstance(mean, np.ndarray) and mean.ndim and mean.flags.writeable):
+        mean = np.array(mean)  # a scalar (no batch dimensions); otherwise mean is a fresh array of our own
+    where = np.nonzero(suspect) if suspect.ndim else suspect  # once, rather than a scan of the mask per operand
     sub = [np.broadcast_to(x, mean.shape)[where] for x in xs]
-    fix = _functools.reduce(np.minimum, sub) > 0
-    if fix.any():
-        rows = np.zeros(mean.shape, dtype=bool)
-        rows[inf] = fix
-        mean[rows] = _scaled_mean([x[fix] for x in sub], p)
+    m = _functools.reduce(np.minimum, sub)  # NaN if an operand is
+    fixed = np.where(m == 0, 0.0, np.nan).astype(mean.dtype)
+    positive = m > 0
+    if positive.any():
+        fixed[positive] = _scaled_mean([x[positive] for x in sub], p)
+    mean[where] = fixed
     return mean
 
 

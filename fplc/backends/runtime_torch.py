@@ -22,6 +22,13 @@ def _leaves(F, n):
         F = F.to(torch.get_default_dtype())
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {tuple(F.shape)}")
+    if _eager() and F.numel():
+        # One read-only reduction instead of a clamp that writes a copy (and an autograd node): a batch inside
+        # [0, 1] is used as it is. NaN fails the test and goes through the clamp, which keeps it. -0.0 passes
+        # and is kept: only a sum of powers can turn it into NaN, and _AndPow repairs those rows.
+        lo, hi = torch.aminmax(F.detach())
+        if lo.item() >= 0.0 and hi.item() <= 1.0:
+            return F
     return _Unit.apply(F)
 
 
@@ -126,44 +133,77 @@ class _AndPow(torch.autograd.Function):
     @staticmethod
     def forward(ctx, p, *xs):
         ctx.p, ctx.n = p, len(xs)
+        ctx.fix = ctx.minimum = None
+        if p == 0 and _eager():
+            # The product's n-th root: exact to n - 1 roundings while the product is a normal number, and the
+            # root divides that relative error by n (n - 1 multiplications against n logarithms). Rows whose
+            # product is below the smallest normal number (zeros, or an underflow) are repaired.
+            product = _functools.reduce(torch.mul, xs)
+            mean = product.sqrt() if len(xs) == 2 else product ** (1.0 / len(xs))
+            mean = _AndPow._repair(ctx, mean, ~(product >= _TINY[product.dtype]), xs, p)
+            ctx.kind = "product"
+            ctx.save_for_backward(mean, product, *xs)
+            return mean
         if p > _DIRECT_BELOW or not _eager():
             mean, logs, c = _mean_pow(xs, p)
-            ctx.direct = False
+            ctx.kind = "scaled"
             ctx.save_for_backward(c, *xs, *logs)
             return mean
         powers = [x**p for x in xs]
         total = _functools.reduce(torch.add, powers)
         mean = _root(total / len(xs), p)
-        ctx.fix = ctx.minimum = None
-        inf = torch.isinf(total).reshape(-1)
+        # The sum is not finite where a zero gave inf (right), where a power overflowed without a zero (none, in
+        # practice, unless p is steep and operands tiny), where +0 and -0 met (inf - inf) or an operand is NaN.
+        suspect = ~torch.isfinite(total)
         if total.numel() < _ROWS_ABOVE:
-            # A small batch: n - 1 minima over all rows are fewer operations than picking out the inf rows.
+            # A small batch: n - 1 minima over all rows are fewer operations than picking out the rare rows.
             # (The minimum is kept: the zero rule in the backward pass needs it too.)
             ctx.minimum = _functools.reduce(torch.minimum, xs)
-            fix = inf & (ctx.minimum.reshape(-1) > 0)
-            if bool(fix.any()):
-                flat, fix = mean.reshape(-1).clone(), fix.nonzero().squeeze(1)
-                flat[fix] = _mean_pow([x.reshape(-1)[fix] for x in xs], p)[0]
-                mean, ctx.fix = flat.reshape(mean.shape), fix
-        elif bool(inf.any()):
-            # Rows with a zero are inf too, and right; only the others need the scaled form. Both are looked at
-            # on the inf rows alone, so a batch with a few zeros costs a few rows' work, not the batch's.
-            rows = inf.nonzero().squeeze(1)
-            fix = rows[_functools.reduce(torch.minimum, [x.reshape(-1)[rows] for x in xs]) > 0]
-            if len(fix):
-                flat = mean.reshape(-1).clone()
-                flat[fix] = _mean_pow([x.reshape(-1)[fix] for x in xs], p)[0]
-                mean, ctx.fix = flat.reshape(mean.shape), fix
-        ctx.direct = True
+        mean = _AndPow._repair(ctx, mean, suspect, xs, p, total)
+        ctx.kind = "direct"
         big = torch.finfo(mean.dtype).max
         ctx.zero_total = big if p * _math.log(_ZERO_BELOW[mean.dtype]) > _math.log(big) else 0.5 * _ZERO_BELOW[mean.dtype] ** p
         ctx.save_for_backward(mean, total, *xs, *powers)
         return mean
 
     @staticmethod
+    def _repair(ctx, mean, suspect, xs, p, total=None):
+        """`mean` with its `suspect` rows recomputed: 0 where an operand is ±0 (their `total` becomes +inf, as a
+        zero's is, for the backward pass), NaN where one is NaN, the scaled form of `_mean_pow` (which neither
+        overflows nor underflows) elsewhere; those rows' indices go to ctx.fix. Only the suspect rows are
+        looked at, so a batch with a few zeros costs a few rows' work."""
+        suspect = suspect.reshape(-1)
+        if ctx.minimum is not None:
+            if not bool(suspect.any()):
+                return mean
+            rows = suspect.nonzero().squeeze(1)
+            m = ctx.minimum.expand(mean.shape).reshape(-1)[rows]
+        else:
+            rows = suspect.nonzero().squeeze(1)
+            if not len(rows):
+                return mean
+            m = _functools.reduce(torch.minimum, [x.expand(mean.shape).reshape(-1)[rows] for x in xs])
+        flat = mean.reshape(-1).clone()
+        zero = rows[m == 0]
+        flat[zero] = 0.0
+        if total is not None and len(zero):
+            total.view(-1)[zero] = _math.inf
+        fix = rows[m > 0]
+        if len(fix):
+            flat[fix] = _mean_pow([x.expand(mean.shape).reshape(-1)[fix] for x in xs], p)[0]
+            ctx.fix = fix
+        return flat.reshape(mean.shape)
+
+    @staticmethod
     def backward(ctx, grad):
         p, n = ctx.p, ctx.n
-        if not ctx.direct:
+        if ctx.kind == "product":
+            mean, product, *xs = ctx.saved_tensors
+            scaled = grad * mean / n
+            grads = [scaled / x for x in xs]  # ∂M_0/∂x_i = M / (n x_i)
+            # x_i < τ makes the product < τ: only those rows may need the zero rule.
+            return (None,) + tuple(_zero_rule(xs, grad, grads, product < _ZERO_BELOW[product.dtype]))
+        if ctx.kind == "scaled":
             c, *saved = ctx.saved_tensors
             xs, logs = saved[:n], saved[n:]
             # log(x_i / M) = log(x_i / m) - c, so the derivative needs no further logarithm.
