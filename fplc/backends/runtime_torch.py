@@ -50,6 +50,43 @@ class _Unit(torch.autograd.Function):
         return grad
 
 
+def _by_blocks(rows_function, F):
+    """rows_function(F) for a (..., n) tensor, evaluated on blocks of rows when the batch is large.
+
+    Eager torch reads and writes a whole tensor per operation, so a formula over a million rows streams every
+    temporary through memory; on blocks of rows they stay in the cache. Every operation is row-wise, so blocks
+    give the same values. Only without autograd: a graph per block, or recomputing each block's forward pass
+    in the backward pass, measured slower than the whole batch (lunar lander forward+backward 1.43x against
+    1.2x). Not under torch.compile (inductor fuses the formula itself) nor under torch.func transforms.
+    """
+    block = _block_rows(F)
+    if (F.dim() < 2 or F.numel() < 2 * block * F.shape[-1] or not _eager() or _functorch_active()
+            or (F.requires_grad and torch.is_grad_enabled())):
+        return rows_function(F)
+    return _evaluate_blocks(rows_function, F)
+
+
+def _evaluate_blocks(rows_function, F):
+    batch = F.shape[:-1]
+    rows = F.reshape(-1, F.shape[-1])
+    block = _block_rows(F)
+    parts = [rows_function(rows[start:start + block]) for start in range(0, rows.shape[0], block)]
+    if isinstance(parts[0], dict):
+        return {k: torch.cat([p[k] for p in parts]).reshape(batch + parts[0][k].shape[1:]) for k in parts[0]}
+    return torch.cat(parts).reshape(batch + parts[0].shape[1:])
+
+
+def _functorch_active():
+    active = getattr(torch._C, "_are_functorch_transforms_active", None)
+    return bool(active()) if active is not None else False
+
+
+def _block_rows(F):
+    # 64k rows (128k for narrow F): torch's per-operation cost is several microseconds, so its best blocks are
+    # larger than numpy's (measured: 1M x 32 float32 leaves 515 ms whole, 340 ms in blocks of 64k, 489 of 8k).
+    return 1 << max(16, min(17, ((1 << 21) // max(1, F.shape[-1] * F.element_size())).bit_length() - 1))
+
+
 def _full(F, value):
     # The sum over no leaves is an exact 0 that stays in F's graph, so even a constant utility can backward().
     return F[..., :0].sum(-1) + value
@@ -263,12 +300,25 @@ def _mean_pow(xs, p):
     return (m * half * half).clamp(max=1.0), logs, c
 
 
+class _NoGradient:
+    """Stands in for autograd's ctx where no gradient is wanted: the rules' forward passes run without
+    recording (or keeping alive) what their backward passes would need."""
+
+    def save_for_backward(self, *tensors):
+        pass
+
+
+def _recording(xs):
+    """True if autograd must see the rule (it always does under torch.compile, which traces the Functions)."""
+    return not _eager() or (torch.is_grad_enabled() and any(x.requires_grad for x in xs))
+
+
 def _and_min(xs):
-    return _AndMin.apply(*xs)
+    return _AndMin.apply(*xs) if _recording(xs) else _AndMin.forward(*xs)
 
 
 def _and_pow(xs, p):
-    return _AndPow.apply(p, *xs)
+    return _AndPow.apply(p, *xs) if _recording(xs) else _AndPow.forward(_NoGradient(), p, *xs)
 
 
 class _Emph(torch.autograd.Function):
@@ -290,7 +340,7 @@ class _Emph(torch.autograd.Function):
 
 
 def _emph(u, k):
-    return _Emph.apply(u, k)
+    return _Emph.apply(u, k) if _recording((u,)) else _Emph.forward(u, k)
 
 
 def _cap1(x):

@@ -25,7 +25,7 @@ class Target:
     context: str = ""  # a `with` statement around every function body (numpy: silence IEEE warnings)
     # Evaluate formulas over a large batch in blocks of rows (`_by_blocks` in the runtime): each operation of an
     # eager library reads and writes whole arrays, and on blocks those stay in the cache (numpy: 2-2.5x faster
-    # on a million rows). Not for torch (autograd would record every block) nor JAX (XLA fuses the loop).
+    # on a million rows; torch's runtime does it only without autograd). Not JAX: XLA fuses the loop itself.
     blocked: bool = False
 
     @property
@@ -70,6 +70,7 @@ TORCH = Target(
     extra="torch",
     split="{0}.unbind(-1)",  # one backward node for all leaves, where F[..., i] would make n
     cap="({0}).clamp(max=1.0)",
+    blocked=True,
     functions={
         **_elementwise("torch"),
         "atan2": "_atan2({0}, {1})",
