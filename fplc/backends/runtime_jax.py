@@ -123,31 +123,32 @@ def _and_pow(xs, p):
 @_and_pow.defjvp
 def _and_pow_jvp(p, primals, tangents):
     # ∂M/∂x_i = (1/n)(x_i / M)^(p-1), computed without transcendental functions where possible: for p ≤ -1/4 as
-    # y_i^p · (M_y / Σ y^p) / y_i on the (maybe rescaled) operands y (the scale cancels; y_i^p · M_y/Σ ≤ M_y,
-    # so it cannot overflow), for p = 0 as M / (n x_i). XLA fuses a gradient into one loop per output element,
-    # so an expensive weight would be recomputed for every operand.
+    # y_i^p · (M_y / Σ y^p) / y_i on the (maybe rescaled) operands y = x / scale (the scale cancels;
+    # y_i^p · M_y/Σ ≤ M_y, so it cannot overflow), for p = 0 as M / (n x_i).
+    # XLA fuses a gradient into one loop per output element, so whatever a weight needs is recomputed for each
+    # operand. The barrier materialises the per-row quantities (the ratio, the scale, the count of operands
+    # below τ: three arrays of one value per row) and leaves the per-operand work (a power, a division, a
+    # compare) to the fused loop.
     (xs,), (dxs,) = primals, tangents
     n = len(xs)
+    dtype = xs[0].dtype
+    tau = _zero_below(dtype)
+    count = sum((x < tau).astype(dtype) for x in xs)
     if p <= _DIRECT_BELOW:
         mean, powers, total, ys, scale = _direct_mean(xs, p)
         ratio = mean / scale / total  # M_y / Σ y^p
-        weights = [t * ratio / y for t, y in zip(powers, ys)]
+        ratio, scale, count = jax.lax.optimization_barrier((ratio, scale, count))
+        def weight(x):
+            y = x / scale
+            return (y ** int(p) if p == int(p) else y**p) * ratio / y
     else:
         mean = _scaled_mean(xs, p)
-        weights = [mean / (n * x) for x in xs] if p == 0 else [(x / mean) ** (p - 1.0) / n for x in xs]
-    # The barrier keeps XLA from recomputing the weights (and the mean under them) for every operand inside the
-    # gradient's final copy; measured 1.6x faster on CPU for the lunar lander utility.
-    weights = jax.lax.optimization_barrier(_zero_rule(xs, weights))
+        mean, count = jax.lax.optimization_barrier((mean, count))
+        def weight(x):
+            return mean / (n * x) if p == 0 else (x / mean) ** (p - 1.0) / n
+    share = 1.0 / jnp.maximum(count, 1.0)
+    weights = [jnp.where(count > 0, jnp.where(x < tau, share, 0.0), weight(x)) for x in xs]
     return mean, sum(w * dx for w, dx in zip(weights, dxs))
-
-
-def _zero_rule(xs, weights):
-    """Rows with an operand below ZERO_BELOW: each such operand gets an equal share, the others 0."""
-    tau = _zero_below(xs[0].dtype)
-    small = [(x < tau).astype(xs[0].dtype) for x in xs]
-    count = sum(small)
-    zero = count > 0
-    return [jnp.where(zero, s / jnp.maximum(count, 1.0), w) for s, w in zip(small, weights)]
 
 
 @_functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
