@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 import fplc
 from fplc.backends import BackendUnavailable
 
-from test_backends import Library
+from test_backends import Library, random_specs
 
 P_VALUES = [-math.inf, -50.0, -10.0, -2.0, -1.0, -0.5, -0.01, 0.0]
 DELTAS = [-0.99, -0.5, 0.0, 0.1, 1.0]
@@ -178,6 +178,31 @@ def test_large_batches_match_small_ones(library):
     np.testing.assert_array_equal(library.numpy(nodes["utility"]), whole[2])
     np.testing.assert_array_equal(library.numpy(nodes["both"])[:1000],
                                   library.numpy(compiled.nodes(library.array(F[2, :1000]))["both"]))
+
+
+def _subtrees(node):
+    yield node
+    for child in getattr(node, "operands", ()) or ([node.operand] if hasattr(node, "operand") else
+                                                   [node.body] if hasattr(node, "body") else []):
+        yield from _subtrees(child)
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(random_specs(), st.integers(0, 2**32 - 1))
+def test_static_bounds_hold_for_every_node(random_spec, seed):
+    # The code generator passes lower bounds of a mean's operands to the runtime, which (JAX) drops the
+    # overflow guard and the zero rule's counting where the bounds rule them out: the bounds must be sound.
+    from fplc.backends.codegen import _bounds
+    from fplc.evaluate import formula_value
+
+    spec = fplc.loads(random_spec.text)
+    rng = np.random.default_rng(seed)
+    F = rng.choice([0.0, 1.0, 1e-30, 0.5, rng.uniform()], size=(64, len(spec.leaves)))
+    F[:32] = rng.uniform(size=(32, len(spec.leaves)))
+    for node in _subtrees(spec.utility):
+        lo, hi = _bounds(node)
+        value = formula_value(node, F)
+        assert (value >= lo - 1e-12).all() and (value <= hi + 1e-12).all(), (node, lo, hi)
 
 
 def test_inputs_outside_the_cube_are_clamped(library):

@@ -167,10 +167,44 @@ class _Formulas:
             if node.p == -math.inf:
                 call = f"_and_min({args})"
             else:
-                call = f"_and_pow({args}, {_literal(node.p)})"
+                # Static lower bounds of the ∧'s operands let a runtime drop guards that cannot fire (an
+                # operand bounded away from 0 is never below τ, and powers of bounded operands cannot overflow).
+                lows = [1.0 - _bounds(o)[1] if negate else _bounds(o)[0] for o in node.operands]
+                lower = "(" + ", ".join(_literal(_round_down(lo)) for lo in lows) + ("," if len(lows) == 1 else "") + ")"
+                call = f"_and_pow({args}, {_literal(node.p)}, {lower})"
             # A mean lies between its operands' min and max, so it is loose only if an operand is.
             result = self.temp(call, _describe(node), loose=any(o in self.loose for o in operands))
         return self.negate(result) if negate else result
+
+
+def _bounds(node) -> tuple[float, float]:
+    """An interval [lo, hi] ⊆ [0, 1] that holds the value of a formula node for every input in [0, 1]."""
+    if isinstance(node, ir.Leaf):
+        return 0.0, 1.0
+    if isinstance(node, ir.Const):
+        return float(node.value), float(node.value)
+    if isinstance(node, ir.Let):
+        return _bounds(node.body)
+    if isinstance(node, ir.Not):
+        lo, hi = _bounds(node.operand)
+        return 1.0 - hi, 1.0 - lo
+    if isinstance(node, ir.Offset):
+        lo, hi = _bounds(node.operand)
+        d = node.delta
+        return min(1.0, (lo + max(d, 0.0)) / (1.0 + d)), min(1.0, (hi + max(d, 0.0)) / (1.0 + d))
+    if isinstance(node, ir.Emphasis):
+        lo, hi = _bounds(node.operand)
+        return lo**node.k, hi**node.k
+    if isinstance(node, ir.Mean):  # a power mean lies between its operands' min and max; so does ∨'s
+        bounds = [_bounds(o) for o in node.operands]
+        return min(b[0] for b in bounds), max(b[1] for b in bounds)
+    return 0.0, 1.0
+
+
+def _round_down(lo: float) -> float:
+    # The bound is computed in float64 from the exact parameters, the value in the array's dtype: leave a
+    # margin far larger than any rounding (a bound is only used to rule out zeros and overflow).
+    return 0.0 if lo <= 0.0 else float(f"{lo * 0.5:.2g}")
 
 
 def _offset_is_tight(delta: float) -> bool:

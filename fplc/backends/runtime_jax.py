@@ -7,6 +7,7 @@
 #     operand of φ^k passes its tangent unchanged.
 # Every rule is a jax.custom_jvp, so jit, grad, vmap and forward mode all see the same derivatives.
 import functools as _functools
+import math as _math
 
 import jax
 import jax.numpy as jnp
@@ -81,24 +82,28 @@ def _scaled_mean(xs, p):
     return jnp.minimum(m * half * half, 1.0)
 
 
-def _direct_mean(xs, p):
+def _direct_mean(xs, p, lower=None):
     """(M_p as written, the powers y^p, their sum, the operands y = x/scale they were taken of, the scale).
 
     For p ≤ -1/4, (Σ x^p / n)^(1/p) is accurate (its rounding error grows like 1/|p|, four ulps at most here)
     and exact at zeros (0^p = inf gives inf^(1/p) = 0). A power can overflow only in a row whose minimum m is
     below (max/n)^(1/p); such a row (none, in practice, unless p is steep and operands tiny) is divided by m
     first, which M_p allows (M_p(x/m) = M_p(x)/m) and after which no power exceeds 1. Choosing the scale per row
-    with a `where` keeps the whole mean one fused loop, which a branch (lax.cond) would not.
+    with a `where` keeps the whole mean one fused loop, which a branch (lax.cond) would not. Where the
+    operands' static lower bounds (`lower`) show that no sum of powers can overflow, the scale is left out.
     """
-    m = _functools.reduce(jnp.minimum, xs)
-    dtype = m.dtype
-    # x^p (p < 0) overflows the sum once x < (max/n)^(1/p); the margin must push the limit UP (rescaling a row
-    # that did not need it is harmless, missing one gives inf and a mean of 0).
-    limit = 2.0 * (float(jnp.finfo(dtype).max) / len(xs)) ** (1.0 / p)
-    rescale = (m < limit) & (m > 0)  # (XLA flushes subnormals, so m > 0 here means m is normal)
-    scale = jnp.where(rescale, m, 1.0)
-    ys = [jnp.where(rescale, x / scale, x) for x in xs]
-    powers = [y ** int(p) if p == int(p) else y**p for y in ys]  # integer powers: multiplications, a division
+    dtype = xs[0].dtype
+    if not _may_overflow(lower, p, dtype, len(xs)):
+        ys, scale = list(xs), 1.0
+    else:
+        m = _functools.reduce(jnp.minimum, xs)
+        # x^p (p < 0) overflows the sum once x < (max/n)^(1/p); the margin must push the limit UP (rescaling a
+        # row that did not need it is harmless, missing one gives inf and a mean of 0).
+        limit = 2.0 * (float(jnp.finfo(dtype).max) / len(xs)) ** (1.0 / p)
+        rescale = (m < limit) & (m > 0)  # (XLA flushes subnormals, so m > 0 here means m is normal)
+        scale = jnp.where(rescale, m, 1.0)
+        ys = [jnp.where(rescale, x / scale, x) for x in xs]
+    powers = [_int_power(y, p) for y in ys]
     total = sum(powers)
     v = total / len(xs)
     if p == -0.5:
@@ -108,46 +113,70 @@ def _direct_mean(xs, p):
     return mean * scale, powers, total, ys, scale
 
 
+def _int_power(y, p):
+    return y ** int(p) if p == int(p) else y**p  # integer powers: multiplications and a division
+
+
+def _may_overflow(lower, p, dtype, n):
+    """False if Σ x_i^p cannot exceed the float range for operands x_i ≥ lower_i (no bounds: True).
+
+    XLA flushes subnormals to zero, so a nonzero operand is at least the smallest normal number; a zero gives
+    inf, which is right. E.g. one unbounded operand with p = -1 next to offsets: 1/tiny + a few is finite."""
+    if lower is None:
+        return True
+    info = jnp.finfo(dtype)
+    logs = [p * _math.log(max(lo, float(info.tiny))) for lo in lower]
+    top = max(logs)
+    return top + _math.log(sum(_math.exp(l - top) for l in logs)) > _math.log(float(info.max) / 2)
+
+
 _DIRECT_BELOW = -0.25
 
 
-def _mean(xs, p):
-    return _scaled_mean(xs, p) if p > _DIRECT_BELOW else _direct_mean(xs, p)[0]
+def _mean(xs, p, lower=None):
+    return _scaled_mean(xs, p) if p > _DIRECT_BELOW else _direct_mean(xs, p, lower)[0]
 
 
-@_functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
-def _and_pow(xs, p):
-    return _mean(xs, p)
+@_functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
+def _and_pow(xs, p, lower=None):
+    return _mean(xs, p, lower)
 
 
 @_and_pow.defjvp
-def _and_pow_jvp(p, primals, tangents):
+def _and_pow_jvp(p, lower, primals, tangents):
     # ∂M/∂x_i = (1/n)(x_i / M)^(p-1), computed without transcendental functions where possible: for p ≤ -1/4 as
     # y_i^p · (M_y / Σ y^p) / y_i on the (maybe rescaled) operands y = x / scale (the scale cancels;
     # y_i^p · M_y/Σ ≤ M_y, so it cannot overflow), for p = 0 as M / (n x_i).
     # XLA fuses a gradient into one loop per output element, so whatever a weight needs is recomputed for each
     # operand. The barrier materialises the per-row quantities (the ratio, the scale, the count of operands
-    # below τ: three arrays of one value per row) and leaves the per-operand work (a power, a division, a
-    # compare) to the fused loop.
+    # below τ: one value per row each) and leaves the per-operand work (a power, a division, a compare) to the
+    # fused loop. Operands whose static lower bound is at least τ are never counted.
     (xs,), (dxs,) = primals, tangents
     n = len(xs)
     dtype = xs[0].dtype
     tau = _zero_below(dtype)
-    count = sum((x < tau).astype(dtype) for x in xs)
+    maybe_zero = [lower is None or lower[i] < tau for i in range(n)]
+    count = sum((x < tau).astype(dtype) for x, z in zip(xs, maybe_zero) if z)
     if p <= _DIRECT_BELOW:
-        mean, powers, total, ys, scale = _direct_mean(xs, p)
+        mean, powers, total, ys, scale = _direct_mean(xs, p, lower)
         ratio = mean / scale / total  # M_y / Σ y^p
-        ratio, scale, count = jax.lax.optimization_barrier((ratio, scale, count))
+        if isinstance(scale, float):
+            ratio, count = jax.lax.optimization_barrier((ratio, count))
+        else:
+            ratio, scale, count = jax.lax.optimization_barrier((ratio, scale, count))
+
         def weight(x):
-            y = x / scale
-            return (y ** int(p) if p == int(p) else y**p) * ratio / y
+            y = x if isinstance(scale, float) else x / scale
+            return _int_power(y, p) * ratio / y
     else:
         mean = _scaled_mean(xs, p)
         mean, count = jax.lax.optimization_barrier((mean, count))
+
         def weight(x):
             return mean / (n * x) if p == 0 else (x / mean) ** (p - 1.0) / n
     share = 1.0 / jnp.maximum(count, 1.0)
-    weights = [jnp.where(count > 0, jnp.where(x < tau, share, 0.0), weight(x)) for x in xs]
+    weights = [jnp.where(count > 0, jnp.where(x < tau, share, 0.0) if z else 0.0, weight(x))
+               for x, z in zip(xs, maybe_zero)]
     return mean, sum(w * dx for w, dx in zip(weights, dxs))
 
 

@@ -81,8 +81,8 @@ def _and_min(xs):
     return _functools.reduce(np.minimum, xs)
 
 
-def _and_pow(xs, p):
-    """M_p for finite p ≤ 0."""
+def _and_pow(xs, p, lower=None):
+    """M_p for finite p ≤ 0. (`lower`, static lower bounds of the operands, is used by the JAX runtime.)"""
     if p == 0:
         return _geometric_mean(xs)
     if p > _DIRECT_BELOW:

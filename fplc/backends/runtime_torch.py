@@ -317,7 +317,8 @@ def _and_min(xs):
     return _AndMin.apply(*xs) if _recording(xs) else _AndMin.forward(*xs)
 
 
-def _and_pow(xs, p):
+def _and_pow(xs, p, lower=None):
+    # (`lower`, static lower bounds of the operands, is used by the JAX runtime.)
     return _AndPow.apply(p, *xs) if _recording(xs) else _AndPow.forward(_NoGradient(), p, *xs)
 
 
