@@ -22,14 +22,21 @@ def _leaves(F, n):
         F = F.to(torch.get_default_dtype())
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {tuple(F.shape)}")
-    if _eager() and F.numel():
+    if _eager() and F.numel() and F.dtype in _ONE_BITS:
         # One read-only reduction instead of a clamp that writes a copy (and an autograd node): a batch inside
-        # [0, 1] is used as it is. NaN fails the test and goes through the clamp, which keeps it. -0.0 passes
-        # and is kept: only a sum of powers can turn it into NaN, and _AndPow repairs those rows.
-        lo, hi = torch.aminmax(F.detach())
-        if lo.item() >= 0.0 and hi.item() <= 1.0:
+        # [0, 1] is used as it is. Read as signed integers, the floats +0 … 1 are exactly 0 … bits(1.0); -0.0,
+        # negative numbers and NaN fall outside and go through the clamp (which keeps NaN and maps -0.0 to +0,
+        # so no -0.0 ever reaches a mean in eager mode).
+        integer, one = _ONE_BITS[F.dtype]
+        lo, hi = torch.aminmax(F.detach().view(integer))
+        if lo.item() >= 0 and hi.item() <= one:
             return F
     return _Unit.apply(F)
+
+
+_ONE_BITS = {dtype: (integer, torch.ones((), dtype=dtype).view(integer).item())
+             for dtype, integer in [(torch.float16, torch.int16), (torch.bfloat16, torch.int16),
+                                    (torch.float32, torch.int32), (torch.float64, torch.int64)]}
 
 
 class _Unit(torch.autograd.Function):
@@ -171,32 +178,32 @@ class _AndPow(torch.autograd.Function):
     def forward(ctx, p, *xs):
         ctx.p, ctx.n = p, len(xs)
         ctx.fix = ctx.minimum = None
-        if p == 0 and _eager():
-            # The product's n-th root: exact to n - 1 roundings while the product is a normal number, and the
-            # root divides that relative error by n (n - 1 multiplications against n logarithms). Rows whose
-            # product is below the smallest normal number (zeros, or an underflow) are repaired.
-            product = _functools.reduce(torch.mul, xs)
-            mean = product.sqrt() if len(xs) == 2 else product ** (1.0 / len(xs))
-            mean = _AndPow._repair(ctx, mean, ~(product >= _TINY[product.dtype]), xs, p)
-            ctx.kind = "product"
-            ctx.save_for_backward(mean, product, *xs)
-            return mean
-        if p > _DIRECT_BELOW or not _eager():
+        if p > _DIRECT_BELOW and p != 0 or not _eager():
             mean, logs, c = _mean_pow(xs, p)
             ctx.kind = "scaled"
             ctx.save_for_backward(c, *xs, *logs)
             return mean
-        powers = [x**p for x in xs]
-        total = _functools.reduce(torch.add, powers)
-        mean = _root(total / len(xs), p)
-        # The sum is not finite where a zero gave inf (right), where a power overflowed without a zero (none, in
-        # practice, unless p is steep and operands tiny), where +0 and -0 met (inf - inf) or an operand is NaN.
-        suspect = ~torch.isfinite(total)
-        if total.numel() < _ROWS_ABOVE:
+        if xs[0].numel() < _ROWS_ABOVE:
             # A small batch: n - 1 minima over all rows are fewer operations than picking out the rare rows.
             # (The minimum is kept: the zero rule in the backward pass needs it too.)
             ctx.minimum = _functools.reduce(torch.minimum, xs)
-        mean = _AndPow._repair(ctx, mean, suspect, xs, p, total)
+        if p == 0:
+            # The product's n-th root: exact to n - 1 roundings while the product is a normal number, and the
+            # root divides that relative error by n (n - 1 multiplications against n logarithms). Rows whose
+            # product underflows below the smallest normal number without a zero operand are recomputed.
+            product = _functools.reduce(torch.mul, xs)
+            mean = product.sqrt() if len(xs) == 2 else product ** (1.0 / len(xs))
+            mean = _AndPow._repair(ctx, mean, product < _TINY[product.dtype], xs, p)
+            ctx.kind = "product"
+            ctx.save_for_backward(mean, product, *xs)
+            return mean
+        powers = [x**p for x in xs]
+        total = _functools.reduce(torch.add, powers)
+        mean = _root(total / len(xs), p)
+        # The sum is inf where a zero gave inf (right: the mean is 0) and where a power overflowed without a
+        # zero (none, in practice, unless p is steep and operands tiny): only those rows are recomputed.
+        # (Eager inputs hold no -0.0, see _leaves, so no inf - inf.)
+        mean = _AndPow._repair(ctx, mean, torch.isinf(total), xs, p)
         ctx.kind = "direct"
         big = torch.finfo(mean.dtype).max
         ctx.zero_total = big if p * _math.log(_ZERO_BELOW[mean.dtype]) > _math.log(big) else 0.5 * _ZERO_BELOW[mean.dtype] ** p
@@ -204,31 +211,26 @@ class _AndPow(torch.autograd.Function):
         return mean
 
     @staticmethod
-    def _repair(ctx, mean, suspect, xs, p, total=None):
-        """`mean` with its `suspect` rows recomputed: 0 where an operand is ±0 (their `total` becomes +inf, as a
-        zero's is, for the backward pass), NaN where one is NaN, the scaled form of `_mean_pow` (which neither
-        overflows nor underflows) elsewhere; those rows' indices go to ctx.fix. Only the suspect rows are
-        looked at, so a batch with a few zeros costs a few rows' work."""
-        suspect = suspect.reshape(-1)
+    def _repair(ctx, mean, suspect, xs, p):
+        """`mean` with the `suspect` rows that have no zero operand recomputed in the scaled form of `_mean_pow`
+        (which neither overflows nor underflows); their indices go to ctx.fix. Only the suspect rows are looked
+        at, so a batch with a few zeros costs a few rows' work."""
         if ctx.minimum is not None:
-            if not bool(suspect.any()):
+            fix = (suspect & (ctx.minimum > 0)).reshape(-1)
+            if not bool(fix.any()):
                 return mean
-            rows = suspect.nonzero().squeeze(1)
-            m = ctx.minimum.expand(mean.shape).reshape(-1)[rows]
+            fix = fix.nonzero().squeeze(1)
         else:
-            rows = suspect.nonzero().squeeze(1)
+            rows = suspect.reshape(-1).nonzero().squeeze(1)
             if not len(rows):
                 return mean
             m = _functools.reduce(torch.minimum, [x.expand(mean.shape).reshape(-1)[rows] for x in xs])
+            fix = rows[m > 0]
+            if not len(fix):
+                return mean
         flat = mean.reshape(-1).clone()
-        zero = rows[m == 0]
-        flat[zero] = 0.0
-        if total is not None and len(zero):
-            total.view(-1)[zero] = _math.inf
-        fix = rows[m > 0]
-        if len(fix):
-            flat[fix] = _mean_pow([x.expand(mean.shape).reshape(-1)[fix] for x in xs], p)[0]
-            ctx.fix = fix
+        flat[fix] = _mean_pow([x.expand(mean.shape).reshape(-1)[fix] for x in xs], p)[0]
+        ctx.fix = fix
         return flat.reshape(mean.shape)
 
     @staticmethod
@@ -239,6 +241,8 @@ class _AndPow(torch.autograd.Function):
             scaled = grad * mean / n
             grads = [scaled / x for x in xs]  # ∂M_0/∂x_i = M / (n x_i)
             # x_i < τ makes the product < τ: only those rows may need the zero rule.
+            if ctx.minimum is not None:
+                return (None,) + tuple(_zero_rule(xs, grad, grads, minimum=ctx.minimum))
             return (None,) + tuple(_zero_rule(xs, grad, grads, product < _ZERO_BELOW[product.dtype]))
         if ctx.kind == "scaled":
             c, *saved = ctx.saved_tensors
