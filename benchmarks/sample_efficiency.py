@@ -43,8 +43,11 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     "bpg-afv0": {"alpha_fv": 0.0},
     "bpg-afv075": {"alpha_fv": 0.75},
     "bpg-afv2": {"alpha_fv": 2.0},
-    # An experiment on the spec, not the learner: Reacher with a stricter torque term (see the spec's comments).
+    # Experiments on the spec, not the learner: Reacher with a stricter torque term (see the spec's comments),
+    # with the distance term unemphasised and exponential, and that spec with a wider actor.
     "bpg-calm": {"spec": "benchmarks/specs/reacher_calm.fpl"},
+    "bpg-even": {"spec": "benchmarks/specs/reacher_even.fpl"},
+    "bpg-even-wide": {"spec": "benchmarks/specs/reacher_even.fpl", "actor_hidden": (256, 256)},
 }
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The issue's budgets (env steps per run) when --steps is not given.
@@ -213,11 +216,13 @@ def eval_seeds(seed: int, episodes: int) -> list[int]:
     return [1_000_000 + 1000 * seed + i for i in range(episodes)]
 
 
-def evaluate(policy: Callable, env_id: str, seeds: list[int]) -> list[float]:
+def evaluate(policy: Callable, env_id: str, seeds: list[int], components: dict | None = None) -> list[float]:
     """Undiscounted env return of deterministic `policy` (obs batch -> env-action batch), one episode per seed.
 
     The episodes are stepped side by side so that the policy runs on a batch: evaluation costs little next to
-    training even for 1000-step MuJoCo episodes."""
+    training even for 1000-step MuJoCo episodes. If `components` is a dict, it receives the mean per-episode sum
+    of every `reward_*` term the env reports in `info` (MuJoCo: reward_dist, reward_ctrl, reward_forward, ...),
+    which says where a return comes from."""
     import gymnasium as gym
     import numpy as np
 
@@ -232,8 +237,12 @@ def evaluate(policy: Callable, env_id: str, seeds: list[int]) -> list[float]:
             for i, action in zip(live, actions):
                 env = envs[i]
                 action = np.clip(action, env.action_space.low, env.action_space.high).astype(env.action_space.dtype)
-                obs[i], reward, terminated, truncated, _ = env.step(action)
+                obs[i], reward, terminated, truncated, info = env.step(action)
                 returns[i] += float(reward)
+                if components is not None:
+                    for name, value in info.items():
+                        if name.startswith("reward_") and np.ndim(value) == 0:
+                            components[name] = components.get(name, 0.0) + float(value) / len(envs)
                 if not (terminated or truncated):
                     still.append(i)
             live = still
@@ -267,12 +276,15 @@ class Recorder:
 
     def evaluate(self, step: int, policy: Callable) -> dict:
         t0 = time.time()
-        returns = evaluate(policy, self.key.env, self.seeds)
+        components: dict = {}
+        returns = evaluate(policy, self.key.env, self.seeds, components)
         self.eval_s += time.time() - t0
         import numpy as np
 
         row = {"step": step, "mean": float(np.mean(returns)), "std": float(np.std(returns)),
                "returns": [round(r, 3) for r in returns]}
+        if components:
+            row["components"] = {name: round(value, 3) for name, value in sorted(components.items())}
         self.data["evals"].append(row)
         if self.stop_at is not None and row["mean"] >= self.stop_at:
             self.stop = True
