@@ -28,8 +28,10 @@ ENV_ORDER = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5
 ALGO_ORDER = ("bpg", "sac", "tqc", "crossq", "ddpg")
 ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddpg": "DDPG",
               "bpg-nofpl": "BPG --no-fpl", "bpg-afv0": "BPG α_FV=0", "bpg-afv075": "BPG α_FV=0.75",
-              "bpg-afv2": "BPG α_FV=2", "bpg-calm": "BPG, benchmarks/specs/reacher_calm.fpl"}
-ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-calm")
+              "bpg-afv2": "BPG α_FV=2", "bpg-calm": "BPG, benchmarks/specs/reacher_calm.fpl",
+              "bpg-even": "BPG, benchmarks/specs/reacher_even.fpl",
+              "bpg-even-wide": "BPG, reacher_even.fpl, 256×256 actor"}
+ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-calm", "bpg-even", "bpg-even-wide")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot).
 THRESHOLDS = {
     "Pendulum-v1": (-170.0, -200.0),
@@ -210,6 +212,28 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
 
 
 # ------------------------------------------------------------------------------------------ markdown
+def components_table(runs: list[dict], envs: list[str]) -> list[str]:
+    """Where the return comes from: the env's reward_* terms per episode at each run's last evaluation, mean
+    over the finished runs that recorded them (older runs did not)."""
+    rows = []
+    for env in envs:
+        for algo in ABLATION_ORDER + tuple(a for a in ALGO_ORDER if a != "bpg"):
+            group = [r["evals"][-1] for r in runs if r["env"] == env and r["algo"] == algo
+                     and r.get("status") == "done" and r["evals"] and "components" in r["evals"][-1]]
+            if group:
+                names = sorted({k for e in group for k in e["components"]})
+                parts = ", ".join(f"{k} {sum(e['components'].get(k, 0.0) for e in group) / len(group):.2f}"
+                                  for k in names)
+                mean = sum(e["mean"] for e in group) / len(group)
+                rows.append(f"| {env} | {ALGO_LABEL.get(algo, algo)} | {len(group)} | {mean:.1f} | {parts} |")
+    if not rows:
+        return []
+    return ["", "## Where the return goes", "",
+            "The env's own reward terms (`info['reward_*']`), summed per episode at each run's last evaluation and "
+            "averaged over its seeds (runs from before the harness recorded them are not counted).", "",
+            "| env | algorithm | runs | return | terms per episode |", "|---|---|---|---|---|"] + rows
+
+
 def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = DOC) -> str:
     lines = [
         "# Sample-efficiency benchmark",
@@ -298,6 +322,7 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                              f"| {format_steps(t.median, t.budget)} | {t.successes}/{t.n} "
                              f"| {cell(row['eval/return'], 1)} | {cell(row['eval/utility'], 3)} "
                              f"| {cell(row['fq_fv_abs_error'], 3)} | {cell(row['fq_minus_fv_mean'], 3)} |")
+    lines += components_table(runs, envs)
     unfinished = [r for r in runs if r.get("status") != "done"]
     if unfinished:
         lines += ["", "## Not finished (left out of the tables above)", ""]

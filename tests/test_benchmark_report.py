@@ -242,3 +242,28 @@ def test_stopped_run_counts_as_success_at_every_lower_threshold():
     r = run(seed=0, means=(-900, -190, -160), steps=20000, stopped_at=3000)
     assert report.summarize([r], "Pendulum-v1", "sac", -170).steps == (3000,)
     assert report.summarize([r], "Pendulum-v1", "sac", -200).steps == (2000,)
+
+
+def test_components_table_averages_the_last_evaluation_of_runs_that_recorded_them():
+    a = run(env="Reacher-v5", algo="bpg", seed=0, means=(-20, -8))
+    a["evals"][-1]["components"] = {"reward_ctrl": -3.0, "reward_dist": -5.0}
+    b = run(env="Reacher-v5", algo="bpg", seed=1, means=(-20, -6))
+    b["evals"][-1]["components"] = {"reward_ctrl": -1.0, "reward_dist": -5.0}
+    old = run(env="Reacher-v5", algo="sac", seed=0, means=(-5,))  # from before components were recorded
+    lines = report.components_table([a, b, old], ["Reacher-v5"])
+    assert "| Reacher-v5 | BPG | 2 | -7.0 | reward_ctrl -2.00, reward_dist -5.00 |" in lines
+    assert not any("| SAC |" in line for line in lines)
+    assert report.components_table([old], ["Reacher-v5"]) == []
+
+
+def test_evaluator_sums_the_envs_reward_terms():
+    pytest.importorskip("gymnasium")
+    pytest.importorskip("mujoco")
+    import numpy as np
+
+    components: dict = {}
+    returns = harness.evaluate(lambda obs: np.zeros((len(obs), 2)), "Reacher-v5", [0, 1], components)
+    assert set(components) >= {"reward_dist", "reward_ctrl"}
+    assert components["reward_ctrl"] == 0.0  # zero torque costs nothing
+    # Reacher's reward is exactly the sum of its two terms.
+    assert math.isclose(np.mean(returns), components["reward_dist"] + components["reward_ctrl"], rel_tol=1e-9)
