@@ -148,9 +148,10 @@ def _and_pow_jvp(p, lower, primals, tangents):
     # y_i^p · (M_y / Σ y^p) / y_i on the (maybe rescaled) operands y = x / scale (the scale cancels;
     # y_i^p · M_y/Σ ≤ M_y, so it cannot overflow), for p = 0 as M / (n x_i).
     # XLA fuses a gradient into one loop per output element, so whatever a weight needs is recomputed for each
-    # operand. The barrier materialises the per-row quantities (the ratio, the scale, the count of operands
-    # below τ: one value per row each) and leaves the per-operand work (a power, a division, a compare) to the
-    # fused loop. Operands whose static lower bound is at least τ are never counted.
+    # operand: the weights are written from per-row values (the ratio, the scale, the count of operands below
+    # τ) and one power, division and compare per operand, not as n weight arrays (that was 3x slower on the
+    # lunar lander). (An optimization_barrier around the per-row values was tried: XLA on CPU removes it when
+    # compiling.) Operands whose static lower bound is at least τ are never counted.
     (xs,), (dxs,) = primals, tangents
     n = len(xs)
     dtype = xs[0].dtype
@@ -160,17 +161,12 @@ def _and_pow_jvp(p, lower, primals, tangents):
     if p <= _DIRECT_BELOW:
         mean, powers, total, ys, scale = _direct_mean(xs, p, lower)
         ratio = mean / scale / total  # M_y / Σ y^p
-        if isinstance(scale, float):
-            ratio, count = jax.lax.optimization_barrier((ratio, count))
-        else:
-            ratio, scale, count = jax.lax.optimization_barrier((ratio, scale, count))
 
         def weight(x):
             y = x if isinstance(scale, float) else x / scale
             return _int_power(y, p) * ratio / y
     else:
         mean = _scaled_mean(xs, p)
-        mean, count = jax.lax.optimization_barrier((mean, count))
 
         def weight(x):
             return mean / (n * x) if p == 0 else (x / mean) ** (p - 1.0) / n
