@@ -202,6 +202,17 @@ def run_torch(cases, batch, repeats):
 
         times = best({"compiled": lambda: backward(compiled), "hand-written": lambda: backward(hand)}, repeats)
         rows.append(_row(name, "torch", "forward+backward", times, batch, difference))
+
+        # The trainer's case: the actor's utility of a batch of 100 critic outputs, forward and backward.
+        small = torch.from_numpy(data(100, len(spec.leaves), seed=1))
+
+        def small_backward(function):
+            G = small.clone().requires_grad_(True)
+            function(G).sum().backward()
+
+        times = best({"compiled": lambda: small_backward(compiled), "hand-written": lambda: small_backward(hand)},
+                     repeats, number=500)
+        rows.append(_row(name, "torch", "forward+backward (batch 100)", times, 100, difference))
     return rows
 
 

@@ -175,7 +175,7 @@ class _AndPow(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, p, *xs):
+    def forward(ctx, p, lower, *xs):
         ctx.p, ctx.n = p, len(xs)
         ctx.fix = ctx.minimum = None
         if p > _DIRECT_BELOW and p != 0 or not _eager():
@@ -202,8 +202,12 @@ class _AndPow(torch.autograd.Function):
         mean = _root(total / len(xs), p)
         # The sum is inf where a zero gave inf (right: the mean is 0) and where a power overflowed without a
         # zero (none, in practice, unless p is steep and operands tiny): only those rows are recomputed.
-        # (Eager inputs hold no -0.0, see _leaves, so no inf - inf.)
-        mean = _AndPow._repair(ctx, mean, torch.isinf(total), xs, p)
+        # (Eager inputs hold no -0.0, see _leaves, so no inf - inf.) On a large batch, where finding the inf
+        # rows costs more than the formula, first ask whether any operand lies in (0, limit), the only values
+        # whose power can overflow; operands whose static lower bound is above the limit are not asked.
+        inf = torch.isinf(total)
+        if ctx.minimum is not None or (bool(inf.any()) and _may_overflow(xs, p, lower)):
+            mean = _AndPow._repair(ctx, mean, inf, xs, p)
         ctx.kind = "direct"
         big = torch.finfo(mean.dtype).max
         ctx.zero_total = big if p * _math.log(_ZERO_BELOW[mean.dtype]) > _math.log(big) else 0.5 * _ZERO_BELOW[mean.dtype] ** p
@@ -242,8 +246,8 @@ class _AndPow(torch.autograd.Function):
             grads = [scaled / x for x in xs]  # ∂M_0/∂x_i = M / (n x_i)
             # x_i < τ makes the product < τ: only those rows may need the zero rule.
             if ctx.minimum is not None:
-                return (None,) + tuple(_zero_rule(xs, grad, grads, minimum=ctx.minimum))
-            return (None,) + tuple(_zero_rule(xs, grad, grads, product < _ZERO_BELOW[product.dtype]))
+                return (None, None) + tuple(_zero_rule(xs, grad, grads, minimum=ctx.minimum))
+            return (None, None) + tuple(_zero_rule(xs, grad, grads, product < _ZERO_BELOW[product.dtype]))
         if ctx.kind == "scaled":
             c, *saved = ctx.saved_tensors
             xs, logs = saved[:n], saved[n:]
@@ -264,9 +268,23 @@ class _AndPow(torch.autograd.Function):
             # x_i < τ makes x_i^p > τ^p, so only rows whose sum of powers exceeds (half of) τ^p, or is inf, may
             # have one: one pass over the sum, then the exact test on those rows alone.
             if ctx.minimum is not None:
-                return (None,) + tuple(_zero_rule(xs, grad, grads, minimum=ctx.minimum))
-            return (None,) + tuple(_zero_rule(xs, grad, grads, total >= ctx.zero_total))
-        return (None,) + tuple(_zero_rule(xs, grad, grads))
+                return (None, None) + tuple(_zero_rule(xs, grad, grads, minimum=ctx.minimum))
+            return (None, None) + tuple(_zero_rule(xs, grad, grads, total >= ctx.zero_total))
+        return (None, None) + tuple(_zero_rule(xs, grad, grads))
+
+
+def _may_overflow(xs, p, lower):
+    """True if some operand's p-th power may overflow the sum: a value in (0, (max/n)^(1/p)), doubled for margin."""
+    info = torch.finfo(xs[0].dtype)
+    limit = 2.0 * (info.max / len(xs)) ** (1.0 / p)
+    if limit < info.smallest_normal * info.eps:  # below the smallest subnormal: no float is that small
+        return False
+    for i, x in enumerate(xs):
+        if lower is not None and lower[i] >= limit:
+            continue
+        if bool(((x > 0) & (x < limit)).any()):
+            return True
+    return False
 
 
 _DIRECT_BELOW = -0.25
@@ -322,8 +340,8 @@ def _and_min(xs):
 
 
 def _and_pow(xs, p, lower=None):
-    # (`lower`, static lower bounds of the operands, is used by the JAX runtime.)
-    return _AndPow.apply(p, *xs) if _recording(xs) else _AndPow.forward(_NoGradient(), p, *xs)
+    # `lower`: static lower bounds of the operands, from the code generator (None: unknown).
+    return _AndPow.apply(p, lower, *xs) if _recording(xs) else _AndPow.forward(_NoGradient(), p, lower, *xs)
 
 
 class _Emph(torch.autograd.Function):
