@@ -205,6 +205,34 @@ def test_static_bounds_hold_for_every_node(random_spec, seed):
         assert (value >= lo - 1e-12).all() and (value <= hi + 1e-12).all(), (node, lo, hi)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_large_batch_paths_handle_rare_rows_like_small_batches(library, dtype):
+    # numpy and torch take other paths on batches of at least 2^14 rows (the rare rows are picked out by
+    # index); the values, and torch's and JAX's gradients, must be those of the same rows in a small batch.
+    # The rare rows: zeros, steep means of tiny operands (overflow repair), subnormals, underflowing products.
+    spec = fplc.loads("fulfillment a, b, c\n"
+                      "utility = ((a ∧^-50 b) ∧^-1 [c]_0.2) ∧^0 ((a ∧^0 b ∧^0 c) ∨^-2 (b ∧^-0.5 c))")
+    compiled = spec.compile(library.name)
+    rng = np.random.default_rng(7)
+    F = rng.uniform(0.2, 1.0, size=(20_000, 3))
+    rare = np.array([[0.0, 0.5, 0.5], [1e-30, 0.5, 1.0], [1e-30, 1e-30, 1e-30], [5e-324, 1.0, 0.5],
+                     [1e-15, 1e-20, 1e-12], [0.3, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    at = rng.choice(len(F), size=len(rare), replace=False)
+    F[at] = rare
+    F = library.flushed(F.astype(dtype))
+    if library.name == "numpy":
+        whole, small = utility(library, spec, F), np.concatenate([utility(library, spec, F[i:i + 100])
+                                                                  for i in range(0, len(F), 100)])
+        np.testing.assert_array_equal(whole, small)
+        return
+    value, gradient = library.utility_and_gradient(compiled, F)
+    pieces = [library.utility_and_gradient(compiled, F[i:i + 1000], repeated=True) for i in range(0, len(F), 1000)]
+    np.testing.assert_allclose(value, np.concatenate([v for v, _ in pieces]), rtol=1e-6 if dtype == np.float32 else 1e-13)
+    np.testing.assert_allclose(gradient, np.concatenate([g for _, g in pieces]), rtol=1e-5 if dtype == np.float32 else 1e-12,
+                               atol=1e-30)
+    assert np.isfinite(gradient).all()
+
+
 def test_inputs_outside_the_cube_are_clamped(library):
     spec = fplc.loads("fulfillment a, b\nutility = [a]_0.2 ∧^-1 b^0.5")
     F = np.array([[1.3, -0.2], [-5.0, 0.5], [0.4, 7.0], [np.inf, -np.inf]])
