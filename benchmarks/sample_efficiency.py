@@ -447,8 +447,7 @@ def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
                 break
         recorder.data["final"] = bpg_final_metrics(trainer)
     finally:
-        trainer.env.close()
-        trainer.eval_env.close()
+        trainer.close()
         import shutil
 
         # `start` always makes a run directory (config.json, spec.fpl); this harness keeps its results in the JSON.

@@ -65,7 +65,7 @@ class BPGLearner:
             self.trainer.collect()
 
     def close(self) -> None:
-        self.trainer._close_logs()
+        self.trainer.close()
 
 
 class SB3Learner:

@@ -424,7 +424,7 @@ class Trainer:
                 self.evaluate()
             self.save()
         finally:
-            self._close_logs()
+            self.close()
         if progress is not None:
             progress(self.progress())
         return status
@@ -433,12 +433,14 @@ class Trainer:
         return Progress(self.step, self.options.steps, self.rate(), self.episodes, self.u_last,
                         self.last_fulfillment, self.last_return, self.last_eval, self.last_eval_step)
 
-    def _close_logs(self) -> None:
+    def close(self) -> None:
+        """Close the metrics log, TensorBoard writer and both envs (idempotent; `run` calls it when it ends)."""
         if self._file is not None:
             self._file.close()
             self._file = None
         if self._tb is not None:
             self._tb.close()
+            self._tb = None
         self.env.close()
         self.eval_env.close()
 

@@ -197,3 +197,17 @@ def test_check_with_env_uses_the_adapters():
     assert code == 1 and "'body_velocity' is not provided by Pendulum-v1" in stderr
     code, _ = _in_process("check", str(ROOT / "specs" / "hopper.fpl"), "--env", "Hopper-v4")
     assert code == 0
+
+
+def test_a_trainer_driven_step_by_step_closes_cleanly(tmp_path):
+    # The benchmark harness drives `collect` itself and then calls the public `close`, which releases the
+    # metrics log and both envs and may be called again; `run` calls it when it ends.
+    trainer = new_trainer(tmp_path, steps=150)
+    while trainer.step < 150:
+        trainer.collect()
+    trainer.close()
+    trainer.close()
+    ran = new_trainer(tmp_path / "ran", steps=150, eval_every=0)
+    assert ran.run() == "done"
+    ran.close()
+    assert (Path(ran.run_dir) / "metrics.csv").read_text().count("\n") > 1
