@@ -381,6 +381,25 @@ def test_jax_transformations():
     np.testing.assert_allclose(np.asarray(jvp), np.asarray(whole[:, 0]), rtol=1e-12)
 
 
+@pytest.mark.parametrize("dtype,rtol", [(np.float64, 1e-13), (np.float32, 1e-5)])
+def test_jax_geometric_mean_forward_and_gradient_values_agree(dtype, rtol):
+    # JAX's forward pass takes M_0 from mantissas and exponents, its derivative rule from the scaled logs: the
+    # value that value_and_grad returns must be the forward pass's within the documented accuracy, at the edges
+    # too. (In float32 the logs are the less accurate: 3e-6 off for (0.5, 1e-30, 0.5, 0.5), the product 1e-7.)
+    jax = Library("jax").jax
+    jnp = jax.numpy
+    compiled = mean_spec(4, 0.0).compile("jax")
+    rng = np.random.default_rng(8)
+    F = rng.uniform(size=(200, 4))
+    F[:20] = rng.choice([0.0, 1.0, 1e-30, 1e-300, 0.5], size=(20, 4))
+    F = jnp.asarray(F.astype(dtype))
+    forward = np.asarray(jax.jit(compiled.utility)(F))
+    value, _ = jax.jit(jax.value_and_grad(lambda f: compiled.utility(f).sum()))(F)
+    np.testing.assert_allclose(float(value), forward.astype(np.float64).sum(), rtol=rtol * 10)
+    per_row, _ = jax.vmap(jax.value_and_grad(compiled.utility))(F)
+    np.testing.assert_allclose(np.asarray(per_row), forward, rtol=rtol, atol=0)
+
+
 def test_torch_and_jax_agree_on_gradients():
     torch_side, jax_side = Library("torch"), Library("jax")
     spec = fplc.loads(SMALL)

@@ -134,7 +134,28 @@ _DIRECT_BELOW = -0.25
 
 
 def _mean(xs, p, lower=None):
+    if p == 0 and len(xs) <= _PRODUCT_UP_TO:
+        return _geometric_mean(xs)
     return _scaled_mean(xs, p) if p > _DIRECT_BELOW else _direct_mean(xs, p, lower)[0]
+
+
+_PRODUCT_UP_TO = 100  # operands whose mantissas in [1, 2) multiply without overflow (2^100 < float32's max)
+
+
+def _geometric_mean(xs):
+    # The product's n-th root with the exponents kept apart, so that it can neither underflow nor overflow and
+    # needs no branch: x_i = f_i · 2^(e_i) with f_i in [1, 2) (frexp, doubled), M = (Π f_i)^(1/n) · 2^(Σ e_i / n),
+    # and Σ e = q·n + r splits 2^(Σe/n) into an exact 2^q (ldexp) and 2^(r/n) in [1, 2). Exact at 1 (every f is
+    # 1, every e 0) and at 0 (frexp(0) = (0, 0)); n - 1 multiplications and two powers, where the mean of logs
+    # takes n + 1 logarithms. Rounding can put a mean of values near 1 an ulp above 1: capped.
+    n = len(xs)
+    parts = [jnp.frexp(x) for x in xs]
+    product = _functools.reduce(jnp.multiply, [2.0 * f for f, _ in parts])
+    exponent = sum(e - 1 for _, e in parts)
+    q = jnp.floor_divide(exponent, n)
+    r = (exponent - q * n).astype(product.dtype)
+    root = jnp.sqrt(product) if n == 2 else product ** (1.0 / n)
+    return jnp.minimum(jnp.ldexp(root * jnp.exp2(r / n), q), 1.0)
 
 
 @_functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
@@ -166,6 +187,9 @@ def _and_pow_jvp(p, lower, primals, tangents):
             y = x if isinstance(scale, float) else x / scale
             return _int_power(y, p) * ratio / y
     else:
+        # The scaled form even where the forward pass takes the product (p = 0): XLA fuses it into the gradient's
+        # loop far better (the gradient of `random32` took 1.7x as long with the product). value_and_grad therefore
+        # returns this value, which agrees with the forward pass's within float32's 1e-5 (docs/numerics.md).
         mean = _scaled_mean(xs, p)
 
         def weight(x):
