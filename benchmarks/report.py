@@ -32,12 +32,13 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "bpg-even": "BPG, benchmarks/specs/reacher_even.fpl",
               "bpg-even-wide": "BPG, reacher_even.fpl, 256×256 actor"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-calm", "bpg-even", "bpg-even-wide")
-# The issue's thresholds; the first of each env is the headline one (used by the violin plot).
+# The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
+# ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {
     "Pendulum-v1": (-170.0, -200.0),
     "LunarLanderContinuous-v3": (200.0,),
     "Hopper-v5": (2000.0,),
-    "Reacher-v5": (-3.75,),
+    "Reacher-v5": (-3.75, -6.0),
 }
 # Median steps to threshold as the paper reports them (its envs were the -v2/-v4 versions of these tasks).
 PAPER = {
