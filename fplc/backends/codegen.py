@@ -13,6 +13,7 @@ the reference interpreter's own arithmetic, and a constant that meets an array i
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 
@@ -177,8 +178,10 @@ class _Formulas:
         return self.negate(result) if negate else result
 
 
+@functools.lru_cache(maxsize=4096)
 def _bounds(node) -> tuple[float, float]:
-    """An interval [lo, hi] ⊆ [0, 1] that holds the value of a formula node for every input in [0, 1]."""
+    """An interval [lo, hi] ⊆ [0, 1] that holds the value of a formula node for every input in [0, 1].
+    (Cached: every mean asks for its operands' bounds, and the IR nodes are frozen, hashable data.)"""
     if isinstance(node, ir.Leaf):
         return 0.0, 1.0
     if isinstance(node, ir.Const):
