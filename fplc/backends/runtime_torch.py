@@ -62,21 +62,16 @@ def _by_blocks(rows_function, F):
 
     Eager torch reads and writes a whole tensor per operation, so a formula over a million rows streams every
     temporary through memory; on blocks of rows they stay in the cache. Every operation is row-wise, so blocks
-    give the same values. Only without autograd: a graph per block, or recomputing each block's forward pass
-    in the backward pass, measured slower than the whole batch (lunar lander forward+backward 1.43x against
-    1.2x). Not under torch.compile (inductor fuses the formula itself) nor under torch.func transforms.
+    give the same values. Only without autograd: a backward pass that recomputes each block measured slower
+    than the whole batch. Not under torch.compile (inductor fuses the formula itself) nor under torch.func
+    transforms.
     """
     block = _block_rows(F)
     if (F.dim() < 2 or F.numel() < 2 * block * F.shape[-1] or not _eager() or _functorch_active()
             or (F.requires_grad and torch.is_grad_enabled())):
         return rows_function(F)
-    return _evaluate_blocks(rows_function, F)
-
-
-def _evaluate_blocks(rows_function, F):
     batch = F.shape[:-1]
     rows = F.reshape(-1, F.shape[-1])
-    block = _block_rows(F)
     parts = [rows_function(rows[start:start + block]) for start in range(0, rows.shape[0], block)]
     if isinstance(parts[0], dict):
         return {k: torch.cat([p[k] for p in parts]).reshape(batch + parts[0][k].shape[1:]) for k in parts[0]}
