@@ -239,6 +239,20 @@ def test_inputs_outside_the_cube_are_clamped(library):
     np.testing.assert_array_equal(utility(library, spec, F), utility(library, spec, np.clip(F, 0, 1)))
 
 
+def test_jax_infinite_leaves_are_nan_only_under_differentiation():
+    # docs/numerics.md, "Clamp of inputs": JAX's straight-through clamp is (x + -x) + clamp(x) under
+    # differentiation, exact for every finite x; ±inf there gives NaN, the plain forward value stays clamped.
+    jax = pytest.importorskip("jax")
+    compiled = fplc.loads("fulfillment a, b\nutility = [a]_0.2 ∧^-1 b^0.5").compile("jax")
+    F = np.array([[1e30, 0.5], [-1e30, 0.5], [np.inf, 0.5], [-np.inf, 0.5], [0.3, 0.5]], np.float32)
+    forward = np.asarray(compiled.utility(F))
+    np.testing.assert_array_equal(forward, np.asarray(compiled.utility(np.clip(F, 0, 1))))
+    rows, grads = (np.asarray(a) for a in jax.vmap(jax.value_and_grad(compiled.utility))(F))
+    np.testing.assert_allclose(rows[[0, 1, 4]], forward[[0, 1, 4]], rtol=1e-6)  # huge but finite: clamped
+    assert np.isfinite(grads[[0, 1, 4]]).all()
+    assert np.isnan(rows[[2, 3]]).all()
+
+
 def test_nan_propagates(library):
     spec = fplc.loads("fulfillment a, b\nutility = a ∧^-1 b")
     assert np.isnan(utility(library, spec, np.array([[np.nan, 0.5]]))).all()

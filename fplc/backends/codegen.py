@@ -341,7 +341,7 @@ def _formula_function(spec, target: Target, name: str, roots: list, doc: str, na
         leaves = [f"x{i}" if i in used else "_" for i in range(n)]
         body.append(f"{', '.join(leaves)}{',' if n == 1 else ''} = {target.split.format('F')}")
     elif used:
-        body += [f"x{i} = F[..., {i}]" for i in used]
+        body += [f"x{i} = {target.leaf.format(i)}" for i in used]
     if names is None:
         ret = f"return {results[0]}"
     else:

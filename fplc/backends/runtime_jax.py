@@ -1,6 +1,6 @@
 # fplc runtime for JAX: the operations a compiled spec calls. This file is copied verbatim into every module
 # that `fplc compile --target jax` writes, so it depends on jax alone. The rules are in docs/numerics.md:
-#   * values are clamped into [0, 1]; the clamp's derivative passes straight through;
+#   * values are clamped into [0, 1], leaf by leaf; the clamp's derivative passes straight through;
 #   * forward values are exact (M_p = 0 exactly when an operand is 0);
 #   * derivatives are exact, except at operands below ZERO_BELOW (√ of the smallest normal number), which count
 #     as zero: each such operand of a mean whose row has one gets an equal share, as min would give it, and the
@@ -18,24 +18,28 @@ def _zero_below(dtype):
 
 
 def _leaves(F, n):
-    """The fulfillment array (..., n) clamped into [0, 1], split into its n leaves (NaN stays NaN)."""
+    """The fulfillment array (..., n), checked; each leaf is clamped into [0, 1] where it is read (`_unit`)."""
     F = jnp.asarray(F)
     if not jnp.issubdtype(F.dtype, jnp.floating):
         F = F.astype(jnp.result_type(float))
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {F.shape}")
-    return _unit(F)
+    return F
 
 
 @jax.custom_jvp
-def _unit(F):
-    return jnp.clip(F, 0.0, 1.0)
+def _unit(x):
+    return jnp.clip(x, 0.0, 1.0)  # NaN stays NaN, ±inf become 1 and 0
 
 
 @_unit.defjvp
 def _unit_jvp(primals, tangents):
-    # Straight through: a critic that overshoots [0, 1] still learns which way is up.
-    return _unit(primals[0]), tangents[0]
+    # Straight through: a critic that overshoots [0, 1] still learns which way is up. The value is written
+    # (x + -x) + clamp(x), which equals the clamp for every finite x (x + -x is +0): with the clamp alone, or any
+    # select that would also map ±inf, LLVM left XLA's gradient loop unvectorised (6-8x slower on the lunar
+    # lander). So under differentiation an infinite leaf gives NaN: a critic that returns inf is broken anyway.
+    (x,), (dx,) = primals, tangents
+    return (x + -x) + jnp.clip(x, 0.0, 1.0), dx
 
 
 def _full(F, value):

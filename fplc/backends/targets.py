@@ -19,9 +19,10 @@ class Target:
     name: str
     library: str  # the module to import (`import <library>`)
     extra: str  # `pip install 'fplc[<extra>]'` installs it
-    split: str  # the leaves of the clamped (..., n) array `{0}` as n arrays; "" to index each, `F[..., i]`
+    split: str  # the leaves of the clamped (..., n) array `{0}` as n arrays; "" to index each, by `leaf`
     functions: dict[str, str]  # real-expression function -> template over its arguments {0}, {1}, ...
     cap: str  # min({0}, 1), inline (a call per offset costs more than the operation at small batches)
+    leaf: str = "F[..., {0}]"  # leaf {0} of F, when `split` is ""
     context: str = ""  # a `with` statement around every function body (numpy: silence IEEE warnings)
     # Evaluate formulas over a large batch in blocks of rows (`_by_blocks` in the runtime): each operation of an
     # eager library reads and writes whole arrays, and on blocks those stay in the cache (numpy: 2-2.5x faster
@@ -87,6 +88,9 @@ JAX = Target(
     library="jax",
     extra="jax",
     split="",  # slices: with a transpose XLA would recompute whole means inside the gradient's copy
+    # Each leaf is clamped where it is read (runtime_jax._unit): a clamp of all of F is materialised before the
+    # gradient's loop, which cost more than the formula itself on the lunar lander.
+    leaf="_unit(F[..., {0}])",
     cap="_cap1({0})",
     functions={
         **_elementwise("jnp"),
