@@ -48,6 +48,9 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     "bpg-calm": {"spec": "benchmarks/specs/reacher_calm.fpl"},
     "bpg-even": {"spec": "benchmarks/specs/reacher_even.fpl"},
     "bpg-even-wide": {"spec": "benchmarks/specs/reacher_even.fpl", "actor_hidden": (256, 256)},
+    # Learner settings: 200 random steps before the first update instead of 1,000 (Pendulum's episodes are 200
+    # steps, so the default spends five of them on uniform noise; SB3's SAC starts after 100).
+    "bpg-start200": {"learning_starts": 200},
 }
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The issue's budgets (env steps per run) when --steps is not given.
