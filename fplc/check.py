@@ -60,6 +60,10 @@ _INTERVAL_FUNCTIONS = {
 
 _SYMBOL = {"and": "∧", "or": "∨"}
 
+# Ranges are finite because the range proof needs them to be; an unbounded observation gets the range it takes.
+_FINITE_RANGE_HINT = ("signal ranges are finite: declare the range the values take in practice, e.g. `in [-10, 10]`; "
+                      "the trainer clips each signal to its declared range, so the range proof stays true")
+
 
 @dataclass(frozen=True, slots=True)
 class _Typed:
@@ -203,7 +207,7 @@ class _Checker:
             return None
         value = typed.interval.constant
         if math.isnan(value) or math.isinf(value):
-            self.d.error("FPL031", _span(expr), "a signal range bound must be finite")
+            self.d.error("FPL031", _span(expr), "a signal range bound must be finite", hint=_FINITE_RANGE_HINT)
             return None
         return value
 
@@ -292,8 +296,9 @@ class _Checker:
                 value = CONSTANTS[expr.id]
                 return _Typed(ir.Num(value), None, ranges.point(value))
             if constant_only:
+                unbounded = expr.id.lower() in ("inf", "infinity", "oo")
                 self.d.error("FPL031", expr.span, f"`{expr.id}` is not a constant; a signal range bound must be one",
-                             hint="use numbers, `pi`, `e` and arithmetic")
+                             hint=_FINITE_RANGE_HINT if unbounded else "use numbers, `pi`, `e` and arithmetic")
                 return None
             declared = self.lookup(expr.id, expr.span)
             if declared is None or not self.is_signal(expr.id, declared, expr.span):

@@ -78,3 +78,11 @@ def test_binary_empty_and_deep_files(tmp_path):
         except fplc.SpecError as error:
             assert error.errors, name
             str(error)  # rendering never fails either
+
+
+def test_an_infinite_signal_range_says_how_to_declare_an_unbounded_signal():
+    for text in ("signal x in [-inf, inf]\n", "signal x in [0, 1e999]\n"):
+        with pytest.raises(fplc.SpecError) as caught:
+            fplc.loads(text + "fulfillment f = ramp(x, 0, 1)\nutility = f\n")
+        hints = [d.hint for d in caught.value.errors if d.code == "FPL031"]
+        assert hints and all("clips each signal to its declared range" in h for h in hints)
