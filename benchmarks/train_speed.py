@@ -20,6 +20,9 @@ Learners:
 * `sb3_ddpg_bpg_sizes` — SB3's DDPG with BPG's batch and network sizes, to separate what the defaults cost from
   what the framework costs.
 * `sb3_sac` — SB3's SAC with its defaults (batch 256, 256-256, two critics).
+* `sb3_crossq_zoo` (only with `--learners`) — sb3-contrib's CrossQ with the settings the sample-efficiency sweep
+  gives it on the env (benchmarks/sample_efficiency.py HYPERPARAMS: on MuJoCo the zoo's 2048-2048 critics), to
+  size how long a CrossQ run of that sweep takes here.
 
 Writes benchmarks/results/train_speed.json and prints a table with the ratios BPG / each baseline.
 """
@@ -75,7 +78,14 @@ class SB3Learner:
 
         env = gym.make(env_id)
         kwargs = dict(learning_starts=WARMUP, train_freq=1, gradient_steps=1, seed=seed, device="cpu", verbose=0)
-        if algorithm == "ddpg":
+        if algorithm == "crossq":
+            from sb3_contrib import CrossQ
+
+            sys.path.insert(0, str(ROOT / "benchmarks"))
+            from sample_efficiency import HYPERPARAMS
+
+            self.model = CrossQ("MlpPolicy", env, **{**HYPERPARAMS["crossq"][env_id], **kwargs})
+        elif algorithm == "ddpg":
             if bpg_sizes:
                 kwargs.update(batch_size=100, policy_kwargs={"net_arch": {"pi": [32, 32], "qf": [400, 300]}})
             self.model = DDPG("MlpPolicy", env, **kwargs)
@@ -99,10 +109,13 @@ def make(name: str, env_id: str, seed: int, out: Path):
         return SB3Learner("ddpg", env_id, seed)
     if name == "sb3_ddpg_bpg_sizes":
         return SB3Learner("ddpg", env_id, seed, bpg_sizes=True)
+    if name == "sb3_crossq_zoo":
+        return SB3Learner("crossq", env_id, seed)
     return SB3Learner("sac", env_id, seed)
 
 
 LEARNERS = ["bpg", "sb3_ddpg", "sb3_ddpg_bpg_sizes", "sb3_sac"]
+OPTIONAL_LEARNERS = ["sb3_crossq_zoo"]
 
 
 def main() -> None:
@@ -110,11 +123,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="env steps per measurement")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--envs", nargs="+", default=list(SPECS))
+    parser.add_argument("--learners", nargs="+", default=LEARNERS, choices=LEARNERS + OPTIONAL_LEARNERS,
+                        help="bpg first (the ratios are BPG over each other learner)")
     parser.add_argument("--quick", action="store_true", help="300 steps, 2 repeats")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "train_speed.json")
     args = parser.parse_args()
     if args.quick:
         args.steps, args.repeats = 300, 2
+    learner_names = ["bpg"] + [name for name in args.learners if name != "bpg"]
 
     import tempfile
 
@@ -124,11 +140,11 @@ def main() -> None:
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for env_id in args.envs:
-            learners = {name: make(name, env_id, 0, Path(tmp)) for name in LEARNERS}
+            learners = {name: make(name, env_id, 0, Path(tmp)) for name in learner_names}
             for learner in learners.values():
                 learner.warm_up()
-            cpu_rates = {name: [] for name in LEARNERS}
-            wall_rates = {name: [] for name in LEARNERS}
+            cpu_rates = {name: [] for name in learner_names}
+            wall_rates = {name: [] for name in learner_names}
             for repeat in range(args.repeats):
                 for name, learner in learners.items():
                     wall, cpu = time.perf_counter(), time.process_time()
@@ -145,14 +161,14 @@ def main() -> None:
                 "steps_per_wall_s": {name: statistics.median(values) for name, values in wall_rates.items()},
                 "all_repeats_cpu": cpu_rates,
                 "all_repeats_wall": wall_rates,
-                "ratio_bpg_over": {name: median["bpg"] / median[name] for name in LEARNERS if name != "bpg"},
+                "ratio_bpg_over": {name: median["bpg"] / median[name] for name in learner_names if name != "bpg"},
             }
 
     import gymnasium
     import stable_baselines3
 
     report = {
-        "command": "OMP_NUM_THREADS=1 .venv/bin/python benchmarks/train_speed.py" + (" --quick" if args.quick else ""),
+        "command": "OMP_NUM_THREADS=1 .venv/bin/python benchmarks/train_speed.py" + " ".join([""] + sys.argv[1:]),
         "steps_per_measurement": args.steps,
         "repeats": args.repeats,
         "torch_threads": torch.get_num_threads(),
@@ -167,9 +183,9 @@ def main() -> None:
 
     print(f"\nenv steps per CPU-second (per wall-second) at 1 update/step, one torch thread, "
           f"median of {args.repeats} × {args.steps} steps")
-    print(f"{'env':14s}" + "".join(f"{name:>22s}" for name in LEARNERS))
+    print(f"{'env':14s}" + "".join(f"{name:>22s}" for name in learner_names))
     for env_id, result in results.items():
-        cells = [f"{result['steps_per_cpu_s'][n]:.1f} ({result['steps_per_wall_s'][n]:.1f})" for n in LEARNERS]
+        cells = [f"{result['steps_per_cpu_s'][n]:.1f} ({result['steps_per_wall_s'][n]:.1f})" for n in learner_names]
         print(f"{env_id:14s}" + "".join(f"{cell:>22s}" for cell in cells))
     for env_id, result in results.items():
         ratios = ", ".join(f"{r:.2f}× {name}" for name, r in result["ratio_bpg_over"].items())
