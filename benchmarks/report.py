@@ -335,8 +335,12 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
               "Finished seeds per (env, algorithm); the issue asks for 5 BPG seeds everywhere, all five algorithms "
               "× 5 seeds on Pendulum, and at least 2 seeds per baseline elsewhere; a 0 is a run not done yet (the "
               "harness resumes: rerun the sweep command). With the zoo's settings CrossQ is cheap on Pendulum "
-              "(256-wide critics) but runs at ≈15 env steps/s on this CPU elsewhere (the lander's defaults, "
-              "2048-wide critics on MuJoCo).", "",
+              "(256-wide critics) but slow on this CPU elsewhere: its 2048-wide MuJoCo critics train at 2.5 env "
+              "steps per CPU-second on Hopper (SAC 63, BPG 161; `benchmarks/train_speed.py --envs Hopper-v5 "
+              "--learners bpg sb3_sac sb3_crossq_zoo --quick`, benchmarks/results/train_speed_crossq.json), "
+              "about 6 CPU-hours per 60k-step Hopper run and 3 per 30k-step Reacher run, so those are left to a "
+              "faster machine (the harness runs them unchanged); the lander's CrossQ (sb3-contrib's 1024-wide "
+              "default critics) has its throughput in the per-run table.", "",
               "| env | " + " | ".join(ALGO_LABEL[a] for a in ALGO_ORDER) + " |",
               "|---|" + "---|" * len(ALGO_ORDER)]
     for env in envs:
