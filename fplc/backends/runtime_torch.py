@@ -15,13 +15,18 @@ _ZERO_BELOW = {dtype: tiny**0.5 for dtype, tiny in _TINY.items()}
 
 
 def _leaves(F, n):
-    """The fulfillment tensor (..., n) clamped into [0, 1], split into its n leaves (NaN stays NaN)."""
+    """The fulfillment tensor (..., n), checked; `_by_blocks` clamps it into [0, 1] (`_in_unit`) block by block."""
     if not isinstance(F, torch.Tensor):
         F = torch.as_tensor(F)
     if not F.is_floating_point():
         F = F.to(torch.get_default_dtype())
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {tuple(F.shape)}")
+    return F
+
+
+def _in_unit(F):
+    """F clamped into [0, 1] (NaN stays NaN), with the identity as the clamp's gradient."""
     if _eager() and F.numel() and F.dtype in _ONE_BITS:
         # One read-only reduction instead of a clamp that writes a copy (and an autograd node): a batch inside
         # [0, 1] is used as it is. Read as signed integers, the floats +0 … 1 are exactly 0 … bits(1.0); -0.0,
@@ -58,21 +63,22 @@ class _Unit(torch.autograd.Function):
 
 
 def _by_blocks(rows_function, F):
-    """rows_function(F) for a (..., n) tensor, evaluated on blocks of rows when the batch is large.
+    """rows_function(F clamped into [0, 1]) for a (..., n) tensor, evaluated on blocks of rows when the batch is
+    large.
 
     Eager torch reads and writes a whole tensor per operation, so a formula over a million rows streams every
-    temporary through memory; on blocks of rows they stay in the cache. Every operation is row-wise, so blocks
-    give the same values. Only without autograd: a backward pass that recomputes each block measured slower
-    than the whole batch. Not under torch.compile (inductor fuses the formula itself) nor under torch.func
-    transforms.
+    temporary through memory; on blocks of rows they stay in the cache, and the range test of `_in_unit` brings
+    each block into the cache for the formula that follows. Every operation is row-wise, so blocks give the same
+    values. Only without autograd: a backward pass that recomputes each block measured slower than the whole
+    batch. Not under torch.compile (inductor fuses the formula itself) nor under torch.func transforms.
     """
     block = _block_rows(F)
     if (F.dim() < 2 or F.numel() < 2 * block * F.shape[-1] or not _eager() or _functorch_active()
             or (F.requires_grad and torch.is_grad_enabled())):
-        return rows_function(F)
+        return rows_function(_in_unit(F))
     batch = F.shape[:-1]
     rows = F.reshape(-1, F.shape[-1])
-    parts = [rows_function(rows[start:start + block]) for start in range(0, rows.shape[0], block)]
+    parts = [rows_function(_in_unit(rows[start:start + block])) for start in range(0, rows.shape[0], block)]
     if isinstance(parts[0], dict):
         return {k: torch.cat([p[k] for p in parts]).reshape(batch + parts[0][k].shape[1:]) for k in parts[0]}
     return torch.cat(parts).reshape(batch + parts[0].shape[1:])
@@ -197,7 +203,7 @@ class _AndPow(torch.autograd.Function):
         mean = _root(total / len(xs), p)
         # The sum is inf where a zero gave inf (right: the mean is 0) and where a power overflowed without a
         # zero (none, in practice, unless p is steep and operands tiny): only those rows are recomputed.
-        # (Eager inputs hold no -0.0, see _leaves, so no inf - inf.) On a large batch, where finding the inf
+        # (Eager inputs hold no -0.0, see _in_unit, so no inf - inf.) On a large batch, where finding the inf
         # rows costs more than the formula, first ask whether any operand lies in (0, limit), the only values
         # whose power can overflow; operands whose static lower bound is above the limit are not asked.
         inf = torch.isinf(total)
