@@ -133,15 +133,28 @@ CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
 clock = CLOCKS["cpu"]
 
 
-def best(functions: dict, repeats: int, number: int = 1) -> dict:
+# Each timed sample spans at least this much time. The CPU clock counts other threads' time (XLA runs a JAX call on
+# its own thread pool) only as the kernel's scheduler ticks account it, so a sample of one 1 ms JAX call can read
+# 0.1 ms; over many ticks the undercount is a few per cent at most.
+MIN_SAMPLE_S = 0.1
+
+
+def best(functions: dict, repeats: int, number: int | None = None) -> dict:
     """Best-of-`repeats` seconds per call of each function, runs interleaved across the functions.
 
     The clock is the process's CPU time by default: every library runs on one thread here, so CPU time is the
     work done, and it does not count the time the scheduler gives to other jobs on a shared machine (wall time
-    on a loaded 2-core VM moved single numbers by ±20 %). `--clock wall` measures elapsed time instead."""
+    on a loaded 2-core VM moved single numbers by ±20 %). `--clock wall` measures elapsed time instead.
+    `number` calls make one sample; by default as many as fill MIN_SAMPLE_S of the slowest function."""
     times = {name: math.inf for name in functions}
-    for f in functions.values():  # warm up (and compile, for jit)
+    slowest = 0.0
+    for f in functions.values():  # warm up (and compile, for jit), then time one call
         f()
+        start = time.perf_counter()
+        f()
+        slowest = max(slowest, time.perf_counter() - start)
+    if number is None:
+        number = max(1, math.ceil(MIN_SAMPLE_S / max(slowest, 1e-9)))
     for _ in range(repeats):
         for name, f in functions.items():
             start = clock()
@@ -177,7 +190,7 @@ def run_numpy(cases, batch, repeats):
             times = best({"compiled": lambda: compiled(F), "hand-written": lambda: plain["np"](F)}, repeats)
             one = F[0].copy()
             small = best({"compiled": lambda: compiled(one), "hand-written": lambda: plain["np"](one[None, :])},
-                         repeats, number=2000)
+                         repeats)
         rows.append(_row(name, "numpy", "forward", times, batch, difference))
         rows.append(_row(name, "numpy", "forward (batch 1)", small, 1, difference))
     return rows
@@ -211,7 +224,7 @@ def run_torch(cases, batch, repeats):
             function(G).sum().backward()
 
         times = best({"compiled": lambda: small_backward(compiled), "hand-written": lambda: small_backward(hand)},
-                     repeats, number=500)
+                     repeats)
         rows.append(_row(name, "torch", "forward+backward (batch 100)", times, 100, difference))
     return rows
 
