@@ -30,8 +30,12 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "bpg-nofpl": "BPG --no-fpl", "bpg-afv0": "BPG α_FV=0", "bpg-afv075": "BPG α_FV=0.75",
               "bpg-afv2": "BPG α_FV=2", "bpg-calm": "BPG, benchmarks/specs/reacher_calm.fpl",
               "bpg-even": "BPG, benchmarks/specs/reacher_even.fpl",
-              "bpg-even-wide": "BPG, reacher_even.fpl, 256×256 actor"}
-ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-calm", "bpg-even", "bpg-even-wide")
+              "bpg-even-wide": "BPG, reacher_even.fpl, 256×256 actor",
+              "bpg-start200": "BPG, 200 warm-up steps",
+              "bpg-nofpl-ddpgnets": "BPG --no-fpl, DDPG's nets and learning rate",
+              "bpg-ddpgnets": "BPG, DDPG's nets and learning rate"}
+ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
+                  "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {
@@ -172,7 +176,7 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
                 ax.annotate(f"{fails} fail", (i, fail_y), textcoords="offset points", xytext=(0, 6),
                             ha="center", fontsize=7)
         ax.axhline(budget * 1.03, color="red", lw=1)
-        ax.set_xticks(range(len(algos)), [ALGO_LABEL[a] for a in algos])
+        ax.set_xticks(range(len(algos)), [ALGO_LABEL.get(a, a) for a in algos])
         ax.set_ylim(0, budget * 1.18)
         ax.set_title(f"{env}: steps to {threshold:g}", fontsize=9)
         ax.set_ylabel("env steps")
@@ -191,7 +195,7 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
                             ms=3, alpha=0.8)
             full = [r for r in group if r.get("stopped_at") is None and r.get("status") == "done"]
             steps, mean, std, n = learning_curve(full)
-            label = f"{ALGO_LABEL[algo]} ({len(group)} runs"
+            label = f"{ALGO_LABEL.get(algo, algo)} ({len(group)} runs"
             label += f", mean of {n} full)" if n > 1 else ")"
             if n > 1:
                 ax.plot(steps, mean, color=colors[algo], lw=1.6)
@@ -276,7 +280,7 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                     med = f"**{med}**"
                 paper = PAPER.get((env, s.algo))
                 lines.append(
-                    f"| {env} | {threshold:g} | {ALGO_LABEL[s.algo]} | {med} | {s.successes}/{s.n} "
+                    f"| {env} | {threshold:g} | {ALGO_LABEL.get(s.algo, s.algo)} | {med} | {s.successes}/{s.n} "
                     f"({100 * s.success_rate:.0f}%) | {s.n} | {s.budget / 1000:g}k "
                     f"| {format_steps(s.median_of_successes, s.budget)} "
                     f"| {'' if paper is None else f'{paper / 1000:g}k'} |")
@@ -298,7 +302,7 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                 ran = r["evals"][-1]["step"] if r["evals"] else 0
                 rate = ran / r["train_s"] if r.get("train_s") else float("nan")
                 stopped = " (stopped at threshold)" if r.get("stopped_at") is not None else ""
-                lines.append(f"| {env} | {ALGO_LABEL[algo]} | {r['seed']} | {'fail' if s is None else s} "
+                lines.append(f"| {env} | {ALGO_LABEL.get(algo, algo)} | {r['seed']} | {'fail' if s is None else s} "
                              f"| {final:.1f} | {ran}{stopped} | {r['steps']} | {rate:.0f} |")
     ablation_envs = [e for e in envs if any(r["env"] == e and r["algo"] != "bpg" and r["algo"].startswith("bpg")
                                             for r in runs)]
@@ -319,7 +323,7 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
         for env in ablation_envs:
             for row in ablation_rows(runs, env):
                 t = row["to_threshold"]
-                lines.append(f"| {env} | {ALGO_LABEL[row['algo']]} | {row['n']} | {row['steps']} "
+                lines.append(f"| {env} | {ALGO_LABEL.get(row['algo'], row['algo'])} | {row['n']} | {row['steps']} "
                              f"| {format_steps(t.median, t.budget)} | {t.successes}/{t.n} "
                              f"| {cell(row['eval/return'], 1)} | {cell(row['eval/utility'], 3)} "
                              f"| {cell(row['fq_fv_abs_error'], 3)} | {cell(row['fq_minus_fv_mean'], 3)} |")

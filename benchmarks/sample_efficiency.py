@@ -51,6 +51,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # Learner settings: 200 random steps before the first update instead of 1,000 (Pendulum's episodes are 200
     # steps, so the default spends five of them on uniform noise; SB3's SAC starts after 100).
     "bpg-start200": {"learning_starts": 200},
+    # Reacher: is the gap to DDPG the authors' small actor and fast learning rates? The zoo DDPG's network sizes
+    # and learning rate, with the env's reward (no FPL) and with the spec.
+    "bpg-nofpl-ddpgnets": {"no_fpl": True, "actor_hidden": (400, 300), "actor_lr": 1e-3, "critic_lr": 1e-3},
+    "bpg-ddpgnets": {"actor_hidden": (400, 300), "actor_lr": 1e-3, "critic_lr": 1e-3},
 }
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The issue's budgets (env steps per run) when --steps is not given.

@@ -267,3 +267,8 @@ def test_evaluator_sums_the_envs_reward_terms():
     assert components["reward_ctrl"] == 0.0  # zero torque costs nothing
     # Reacher's reward is exactly the sum of its two terms.
     assert math.isclose(np.mean(returns), components["reward_dist"] + components["reward_ctrl"], rel_tol=1e-9)
+
+
+def test_every_algorithm_and_variant_of_the_harness_has_a_report_label_and_an_ablation_row():
+    assert set(harness.ALL_ALGOS) <= set(report.ALGO_LABEL)
+    assert set(harness.BPG_VARIANTS) <= set(report.ABLATION_ORDER)
