@@ -55,6 +55,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # and learning rate, with the env's reward (no FPL) and with the spec.
     "bpg-nofpl-ddpgnets": {"no_fpl": True, "actor_hidden": (400, 300), "actor_lr": 1e-3, "critic_lr": 1e-3},
     "bpg-ddpgnets": {"actor_hidden": (400, 300), "actor_lr": 1e-3, "critic_lr": 1e-3},
+    "bpg-calm-ddpgnets": {"spec": "benchmarks/specs/reacher_calm.fpl", "actor_hidden": (400, 300),
+                          "actor_lr": 1e-3, "critic_lr": 1e-3},
+    "bpg-even-ddpgnets": {"spec": "benchmarks/specs/reacher_even.fpl", "actor_hidden": (400, 300),
+                          "actor_lr": 1e-3, "critic_lr": 1e-3},
 }
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The budgets (env steps per run) when --steps is not given.
