@@ -35,9 +35,12 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "bpg-nofpl-ddpgnets": "BPG --no-fpl, DDPG's nets and learning rate",
               "bpg-ddpgnets": "BPG, DDPG's nets and learning rate",
               "bpg-calm-ddpgnets": "BPG, reacher_calm.fpl, DDPG's nets and learning rate",
-              "bpg-even-ddpgnets": "BPG, reacher_even.fpl, DDPG's nets and learning rate"}
+              "bpg-even-ddpgnets": "BPG, reacher_even.fpl, DDPG's nets and learning rate",
+              "bpg-matched": "BPG, reacher_matched.fpl",
+              "bpg-matched-ddpgnets": "BPG, reacher_matched.fpl, DDPG's nets and learning rate"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
-                  "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets")
+                  "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
+                  "bpg-matched", "bpg-matched-ddpgnets")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {

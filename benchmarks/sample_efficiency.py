@@ -59,6 +59,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
                           "actor_lr": 1e-3, "critic_lr": 1e-3},
     "bpg-even-ddpgnets": {"spec": "benchmarks/specs/reacher_even.fpl", "actor_hidden": (400, 300),
                           "actor_lr": 1e-3, "critic_lr": 1e-3},
+    # Reacher with a spec whose torque/distance trade-off is the env reward's (see the spec's comments).
+    "bpg-matched-ddpgnets": {"spec": "benchmarks/specs/reacher_matched.fpl", "actor_hidden": (400, 300),
+                             "actor_lr": 1e-3, "critic_lr": 1e-3},
+    "bpg-matched": {"spec": "benchmarks/specs/reacher_matched.fpl"},
 }
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
 # The budgets (env steps per run) when --steps is not given.
