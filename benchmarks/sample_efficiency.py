@@ -85,7 +85,8 @@ BPG_SPECS = {
 # Copied per env; anything not listed is the SB3 / sb3-contrib 2.9 default. Notes:
 # * the zoo has entries for Pendulum-v1 and LunarLanderContinuous (v2/v3) and the "mujoco-defaults" anchor of
 #   HalfCheetah/Hopper/Walker (v3/v4); Hopper-v5 uses that anchor unchanged. The zoo has no Reacher entry for these
-#   algorithms: Reacher-v5 gets the same MuJoCo defaults, which is our choice, not the zoo's.
+#   algorithms: Reacher-v5 gets the same MuJoCo defaults (CrossQ with sb3-contrib's narrower default critics,
+#   below), which is our choice, not the zoo's.
 # * ("lin", lr0, zoo_n_timesteps) is the zoo's `lin_<lr0>`: a linear decay to 0 over the zoo's own training length
 #   (5e5 steps for the lander). We reproduce that schedule over our shorter budget rather than decaying to 0 at
 #   our last step, so the first N steps see the learning rates a zoo run would.
@@ -128,7 +129,10 @@ HYPERPARAMS: dict[str, dict[str, dict[str, Any]]] = {
         "Pendulum-v1": dict(policy_delay=2, policy_kwargs=dict(net_arch=[256, 256])),
         "LunarLanderContinuous-v3": dict(buffer_size=1_000_000, learning_starts=10_000),
         "Hopper-v5": _MUJOCO["crossq"],
-        "Reacher-v5": _MUJOCO["crossq"],
+        # The zoo has no Reacher entry; its MuJoCo anchor's 2048-wide critics train at 2.5 env steps per CPU-second
+        # here (benchmarks/results/train_speed_crossq.json), so Reacher takes sb3-contrib's own default critics
+        # (1024 wide, "a slightly smaller net for faster computation" in its source) with the anchor's other settings.
+        "Reacher-v5": {**_MUJOCO["crossq"], "policy_kwargs": dict(net_arch=dict(pi=[256, 256], qf=[1024, 1024]))},
     },
 }
 
