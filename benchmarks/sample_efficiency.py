@@ -35,6 +35,8 @@ RUNS_DIR = ROOT / "benchmarks" / "results" / "runs"
 
 ENVS = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5")
 ALGOS = ("bpg", "sac", "tqc", "crossq", "ddpg")
+# The zoo DDPG's actor size and learning rates in place of the authors' 32x32 actor and 3e-3 (BPGConfig).
+_DDPG_NETS: dict[str, Any] = {"actor_hidden": (400, 300), "actor_lr": 1e-3, "critic_lr": 1e-3}
 # The paper's ablations, as BPG variants: without FPL (the actor maximises the env's reward through the same
 # learner) and with the observed-value loss weight alpha_FV changed from the spec's setting.
 BPG_VARIANTS: dict[str, dict[str, Any]] = {
@@ -52,16 +54,13 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # steps, so the default spends five of them on uniform noise; SB3's SAC starts after 100).
     "bpg-start200": {"learning_starts": 200},
     # Reacher: is the gap to DDPG the authors' small actor and fast learning rates? The zoo DDPG's network sizes
-    # and learning rate, with the env's reward (no FPL) and with the spec.
-    "bpg-nofpl-ddpgnets": {"no_fpl": True, "actor_hidden": (400, 300), "actor_lr": 1e-3, "critic_lr": 1e-3},
-    "bpg-ddpgnets": {"actor_hidden": (400, 300), "actor_lr": 1e-3, "critic_lr": 1e-3},
-    "bpg-calm-ddpgnets": {"spec": "benchmarks/specs/reacher_calm.fpl", "actor_hidden": (400, 300),
-                          "actor_lr": 1e-3, "critic_lr": 1e-3},
-    "bpg-even-ddpgnets": {"spec": "benchmarks/specs/reacher_even.fpl", "actor_hidden": (400, 300),
-                          "actor_lr": 1e-3, "critic_lr": 1e-3},
+    # and learning rate, with the env's reward (no FPL), with the shipped spec and with the experimental ones.
+    "bpg-nofpl-ddpgnets": {"no_fpl": True, **_DDPG_NETS},
+    "bpg-ddpgnets": dict(_DDPG_NETS),
+    "bpg-calm-ddpgnets": {"spec": "benchmarks/specs/reacher_calm.fpl", **_DDPG_NETS},
+    "bpg-even-ddpgnets": {"spec": "benchmarks/specs/reacher_even.fpl", **_DDPG_NETS},
     # Reacher with a spec whose torque/distance trade-off is the env reward's (see the spec's comments).
-    "bpg-matched-ddpgnets": {"spec": "benchmarks/specs/reacher_matched.fpl", "actor_hidden": (400, 300),
-                             "actor_lr": 1e-3, "critic_lr": 1e-3},
+    "bpg-matched-ddpgnets": {"spec": "benchmarks/specs/reacher_matched.fpl", **_DDPG_NETS},
     "bpg-matched": {"spec": "benchmarks/specs/reacher_matched.fpl"},
 }
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
