@@ -86,6 +86,9 @@ from . import bound as _bound  # noqa: E402,F401
 from . import train as _train  # noqa: E402,F401  (train, rollout)
 from . import plot as _plot  # noqa: E402,F401
 from . import compile as _compile  # noqa: E402,F401
+from . import export as _export  # noqa: E402,F401  (export)
+from . import signals as _signals  # noqa: E402,F401  (signals, init)
+from . import lsp as _lsp  # noqa: E402,F401  (lsp)
 
 
 def main() -> None:

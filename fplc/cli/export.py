@@ -1,0 +1,1 @@
+"""`fplc export`: registered in fplc.cli; its commands are defined in this module."""
