@@ -226,21 +226,38 @@ class EnvAdapter:
         return None
 
     def _physics_state(self):
+        """MuJoCo's state as plain arrays (checkpoints hold no pickled objects): the integration state
+        (`mj_getState`, time and warm-start included) and every fixed-size array of mjData. The derived ones are
+        needed too: an env may read them before its next mj_step (Reacher-v4 computes its reward from body
+        positions first), and after mj_step they describe the previous sub-step, so they cannot be recomputed."""
         from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+        import mujoco
 
         env = self.unwrapped
-        if isinstance(env, MujocoEnv):
-            # All of mjData, derived quantities included: an env may read them before its next mj_step
-            # (Reacher-v4 computes its reward from body positions first), so restoring only the integration
-            # state would change that reward on the first step after a resume.
-            return copy.copy(env.data)
-        return None
+        if not isinstance(env, MujocoEnv):
+            return None
+        kind = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(env.model, kind), dtype=np.float64)
+        mujoco.mj_getState(env.model, env.data, state, kind)
+        arrays = {}
+        for name in dir(env.data):
+            if not name.startswith("_"):
+                value = getattr(env.data, name, None)
+                if isinstance(value, np.ndarray) and value.size:
+                    arrays[name] = value.copy()
+        return {"integration": state, "arrays": arrays}
 
     def _set_physics_state(self, state) -> None:
         import mujoco
 
         env = self.unwrapped
-        mujoco.mj_copyData(env.data, env.model, state)
+        mujoco.mj_setState(env.model, env.data, np.asarray(state["integration"], dtype=np.float64),
+                           mujoco.mjtState.mjSTATE_INTEGRATION)
+        for name, saved in state["arrays"].items():
+            target = getattr(env.data, name, None)
+            # Arrays whose size depends on the contacts of the moment (efc_*) are recomputed by the next step.
+            if isinstance(target, np.ndarray) and target.shape == np.shape(saved) and target.flags.writeable:
+                target[...] = saved
 
     def render(self):
         return self.env.render()
