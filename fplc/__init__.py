@@ -17,17 +17,38 @@ from pathlib import Path
 from .diagnostics import Diagnostic, SpecError
 from .spec import FulfillmentInfo, SignalInfo, Spec
 
-__all__ = ["load", "loads", "check_text", "Spec", "SpecError", "Diagnostic", "SignalInfo", "FulfillmentInfo"]
+__all__ = ["load", "loads", "check_text", "read_source", "decode_source", "MAX_SOURCE_BYTES", "Spec", "SpecError", "Diagnostic", "SignalInfo", "FulfillmentInfo"]
 __version__ = "0.1.0"
 
 
+# Specs are a few kilobytes; a file (or a string) larger than this is refused with FPL002 before it is parsed,
+# so `fplc check /dev/zero` or a mistyped path to a data file cannot exhaust memory.
+MAX_SOURCE_BYTES = 4 * 1024 * 1024
+
+
+def normalise_newlines(text: str) -> str:
+    """`\\r\\n` and lone `\\r` become `\\n`, as when a file is read: the only line break fplc knows is `\\n`."""
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
 def check_text(text: str, name: str = "<string>") -> tuple[Spec | None, list[Diagnostic]]:
-    """Parse and check source text. Returns (spec or None, every diagnostic); never raises for bad input."""
+    """Parse and check source text. Returns (spec or None, every diagnostic); never raises for bad input.
+
+    Line endings are normalised as `read_source` does for files. `text` must be a `str` (a `TypeError` with a
+    plain message otherwise: decode bytes first, or use `load(path)`); text over `MAX_SOURCE_BYTES` characters
+    is one FPL002 error.
+    """
     from .check import check
     from .diagnostics import Diagnostics
     from .parser import parse
 
+    _require_text(text, name)
     diagnostics = Diagnostics()
+    if len(text) > MAX_SOURCE_BYTES:
+        diagnostics.error("FPL002", _whole_file(), _too_large(len(text), "characters"),
+                          hint="a spec is a few kilobytes of text; is this really an .fpl file?")
+        return None, diagnostics.sorted()
+    text = normalise_newlines(text)
     module = parse(text, diagnostics)
     spec = check(module, text, name, diagnostics) if not diagnostics.errors else None
     if spec is None and not diagnostics.errors:  # pragma: no cover - check() reports why it returned None
@@ -36,24 +57,44 @@ def check_text(text: str, name: str = "<string>") -> tuple[Spec | None, list[Dia
 
 
 def loads(text: str, name: str = "<string>") -> Spec:
-    """Check FPL source text; raises `SpecError` with every diagnostic if it has errors."""
+    """Check FPL source text; raises `SpecError` with every diagnostic if it has errors (see `check_text`)."""
     spec, diagnostics = check_text(text, name)
     if spec is None:
-        raise SpecError(diagnostics, text, name)
+        raise SpecError(diagnostics, normalise_newlines(text) if len(text) <= MAX_SOURCE_BYTES else "", name)
     return spec
 
 
-def read_source(path: str | Path) -> str:
-    """A spec file's text. Raises SpecError (FPL002) for files that are not UTF-8 text or are unreadable."""
+def _require_text(text, name) -> None:
+    if isinstance(text, str) and isinstance(name, str):
+        return
+    if not isinstance(name, str):
+        raise TypeError(f"the spec's name must be a str (a file name for messages), not {type(name).__name__}")
+    if isinstance(text, (bytes, bytearray, memoryview)):
+        raise TypeError("fplc.loads takes the spec's text as a str, not bytes: decode it first "
+                        "(fplc.decode_source(data)) or read the file with fplc.load(path)")
+    raise TypeError(f"fplc.loads takes the spec's text as a str, not {type(text).__name__}")
+
+
+def _whole_file():
+    from .ast import Span
+
+    return Span(0, 0, 0, 0)
+
+
+def _too_large(size: int, unit: str) -> str:
+    shown = f"{size}" if unit == "characters" else f"more than {MAX_SOURCE_BYTES}"
+    return f"the spec is too large: {shown} {unit}, and fplc reads at most {MAX_SOURCE_BYTES} ({MAX_SOURCE_BYTES >> 20} MiB)"
+
+
+def decode_source(data: bytes, name: str = "<string>") -> str:
+    """A spec's text from its bytes (UTF-8, an optional BOM), line endings normalised. Raises SpecError (FPL002)
+    for bytes that are not UTF-8 text, contain NUL, or exceed `MAX_SOURCE_BYTES`."""
     from .ast import Span
     from .diagnostics import Diagnostic as _D
 
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as error:
-        raise SpecError([_D("FPL002", "error", Span(0, 0, 0, 0), f"cannot read the file: {error.strerror}")],
-                        "", str(path)) from None
+    if len(data) > MAX_SOURCE_BYTES:
+        raise SpecError([_D("FPL002", "error", _whole_file(), _too_large(len(data), "bytes"),
+                            hint="a spec is a few kilobytes of text; is this really an .fpl file?")], "", name)
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as error:
@@ -61,12 +102,28 @@ def read_source(path: str | Path) -> str:
         column = error.start - (data.rfind(b"\n", 0, error.start) + 1) + 1
         raise SpecError([_D("FPL002", "error", Span(line, column, line, column + 1),
                             f"the file is not UTF-8 text (byte 0x{data[error.start]:02x} at offset {error.start})",
-                            hint="save the spec as UTF-8; .fpl files are plain text")], "", str(path)) from None
+                            hint="save the spec as UTF-8; .fpl files are plain text")], "", name) from None
+    text = normalise_newlines(text)
     if "\x00" in text:
         line = text[: text.index("\x00")].count("\n") + 1
         raise SpecError([_D("FPL002", "error", Span(line, 1, line, 2), "the file contains NUL bytes; it looks binary",
-                            hint="pass an .fpl text file")], text, str(path))
-    return text.replace("\r\n", "\n").replace("\r", "\n")
+                            hint="pass an .fpl text file")], text, name)
+    return text
+
+
+def read_source(path: str | Path) -> str:
+    """A spec file's text. Raises SpecError (FPL002) for files that are not UTF-8 text, are unreadable, or are
+    larger than `MAX_SOURCE_BYTES` (read no further than that, so /dev/zero or a FIFO of junk is bounded)."""
+    from .diagnostics import Diagnostic as _D
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(MAX_SOURCE_BYTES + 1)
+    except OSError as error:
+        raise SpecError([_D("FPL002", "error", _whole_file(), f"cannot read the file: {error.strerror}")],
+                        "", str(path)) from None
+    return decode_source(data, str(path))
 
 
 def load(path: str | Path) -> Spec:

@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 from .targets import TARGETS, Target
 
-__all__ = ["compile_spec", "generate_source", "CompiledSpec", "BackendUnavailable", "TARGETS"]
+__all__ = ["compile_spec", "generate_source", "is_generated_source", "CompiledSpec", "BackendUnavailable", "TARGETS"]
 
 
 class BackendUnavailable(ImportError):
@@ -65,6 +65,13 @@ def generate_source(spec, target: str) -> str:
     from .codegen import generate
 
     return generate(spec, _target(target), __version__)
+
+
+def is_generated_source(head: str) -> bool:
+    """True if `head` (the first few hundred characters of a file) starts as a module `generate_source` wrote."""
+    from .codegen import is_generated
+
+    return is_generated(head)
 
 
 def compile_spec(spec, backend: str) -> CompiledSpec:

@@ -20,7 +20,10 @@ import re
 from .. import ir
 from .targets import Target
 
-HEADER = '''"""An FPL spec compiled for {target} by fplc {version}: generated code, depends on {library} only.
+# The first line of every generated module: `fplc compile -o` replaces an existing file only if it starts so
+# (its own earlier output), unless given --force (see `is_generated`).
+MARK = '"""An FPL spec compiled for '
+HEADER = MARK + '''{target} by fplc {version}: generated code, depends on {library} only.
 
     utility(F)             F: (..., {n}) fulfillments in LEAVES order -> (...) utility
     nodes(F)               -> dict of every let and "utility"
@@ -31,9 +34,32 @@ Regenerate it with `fplc compile` rather than editing it. Numerical rules: fplc'
 '''
 
 
+def is_generated(head: str) -> bool:
+    """True if `head`, the start of a file, is the first line of a module this code generator wrote."""
+    first = head.split("\n", 1)[0]
+    return first.startswith(MARK) and " by fplc " in first
+
+
 def _comment(text: str) -> list[str]:
-    # The spec and its file name go into comments, where no quote or backslash in them can end a string.
-    return [("# " + line).rstrip() for line in text.split("\n")]
+    """`text` as `#` comment lines, one per "\\n"-separated line, with nothing in them that can end a comment.
+
+    The spec and its file name are user text: Python ends a line at `\\r` as well as `\\n`, and `splitlines()`
+    (linecache, editors, tracebacks) also at \\v \\f \\x1c-\\x1e \\x85 U+2028 U+2029. A file named `a\\rimport os`
+    would otherwise put a statement into the generated module. Every character that is not printable (those,
+    NUL, lone surrogates, other controls; a tab is kept) is written as its escape, so a comment is one line.
+    """
+    return [("# " + escape_comment(line)).rstrip() for line in text.split("\n")]
+
+
+def escape_comment(text: str) -> str:
+    """`text` with every non-printable character but the tab (every line ending among them) as a `\\x..` escape."""
+    if text.replace("\t", " ").isprintable():  # the common case: nothing to escape
+        return text
+    return "".join(c if c == "\t" or c.isprintable() else _escape_char(ord(c)) for c in text)
+
+
+def _escape_char(code: int) -> str:
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}"
 
 
 def _literal(value: float) -> str:

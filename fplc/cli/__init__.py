@@ -54,8 +54,10 @@ def read_spec_text(path: Path) -> tuple[str, str]:
     an unreadable or binary one raises `SpecError` (FPL002), an error in the spec (1)."""
     import fplc
 
-    if str(path) == "-":
-        return sys.stdin.read(), "<stdin>"
+    if str(path) == "-":  # bytes, so binary input is FPL002 like a binary file, and as bounded
+        stream = getattr(sys.stdin, "buffer", None)
+        data = stream.read(fplc.MAX_SOURCE_BYTES + 1) if stream is not None else sys.stdin.read().encode("utf-8")
+        return fplc.decode_source(data, "<stdin>"), "<stdin>"
     if not path.exists():
         raise usage_error(f"no such file: {path}")
     if path.is_dir():
