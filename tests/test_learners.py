@@ -1,0 +1,249 @@
+"""The FPL learners of issue 12 (fpl-td3, fpl-sac, fpl-crossq) on fixed hand-made batches: learning moves the
+right way, gradients stay finite at fulfillments 0 and 1, twin targets take the per-objective minimum, checkpoints
+resume bit for bit, and the exported policy is the learner's deterministic action in the env's units.
+
+No training curves: small networks, a few dozen updates per test."""
+
+from __future__ import annotations
+
+import importlib
+import io
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch.jit.script/trace, still supported
+torch.set_num_threads(1)
+
+import fplc  # noqa: E402
+from fplc.runtime.learner import ALGOS, Problem, make_learner  # noqa: E402
+
+LEARNERS = ["fpl-td3"]
+SPEC = "fulfillment a, b\nutility = a ∧^-1 b"
+LOW, HIGH = np.array([-2.0, 0.0]), np.array([2.0, 1.0])  # an asymmetric box, so scale and bias both matter
+OBS_DIM, ACT_DIM, BATCH = 3, 2, 32
+
+
+def module(algo):
+    return importlib.import_module(ALGOS[algo])
+
+
+def make_problem(no_fpl=False, seed=0):
+    if no_fpl:
+        utility, n = (lambda fq: fq[..., 0]), 1
+    else:
+        utility, n = fplc.loads(SPEC).compile("torch").utility, 2
+    return Problem(obs_dim=OBS_DIM, act_dim=ACT_DIM, n_objectives=n, action_low=LOW, action_high=HIGH,
+                   utility=utility, no_fpl=no_fpl, seed=seed)
+
+
+def small_config(algo, **overrides):
+    """Small nets so that the whole file runs in seconds; the learner's own defaults otherwise."""
+    values = dict(actor_hidden=(16, 16), critic_hidden=(32, 32), batch_size=BATCH, gamma=0.9)
+    values.update(overrides)
+    return module(algo).Config(**values)
+
+
+def build(algo, no_fpl=False, seed=0, init_seed=0, **overrides):
+    torch.manual_seed(init_seed)  # what the loop does right before constructing a learner
+    return make_learner(algo, make_problem(no_fpl, seed), small_config(algo, **overrides))
+
+
+def fast(algo):
+    """Fast learning rates (and fast targets where there are targets), so that a few dozen steps show a trend."""
+    values = dict(actor_lr=1e-2, critic_lr=1e-2)
+    if "tau" in module(algo).Config.__dataclass_fields__:
+        values["tau"] = 0.2
+    return values
+
+
+def make_batch(n=2, reward_value=None, seed=0):
+    """A fixed batch whose fulfillments include exactly 0 and exactly 1 (and mostly high values, so that a
+    critic fitted to it rises from the sigmoid's initial 0.5 and with it the utility)."""
+    rng = np.random.default_rng(seed)
+    reward = rng.uniform(0.6, 1.0, (BATCH, n))
+    fv = rng.uniform(0.6, 1.0, (BATCH, n))
+    reward[0], reward[1], fv[2], fv[3] = 0.0, 1.0, 0.0, 1.0
+    if reward_value is not None:
+        reward[:] = fv[:] = reward_value
+    terminated = np.zeros((BATCH, 1))
+    terminated[4] = 1.0
+    batch = {
+        "obs": rng.normal(size=(BATCH, OBS_DIM)),
+        "action": rng.uniform(-1.0, 1.0, (BATCH, ACT_DIM)),
+        "reward": reward,
+        "next_obs": rng.normal(size=(BATCH, OBS_DIM)),
+        "terminated": terminated,
+        "fv": fv,
+    }
+    return {k: torch.as_tensor(v, dtype=torch.float32) for k, v in batch.items()}
+
+
+CASES = [(algo, no_fpl) for algo in LEARNERS for no_fpl in (False, True)]
+
+
+# ---------------------------------------------------------------------------------------------- learning
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_updates_lower_the_critic_loss_and_raise_the_utility(algo):
+    learner = build(algo, **fast(algo))
+    batch = make_batch()
+    history = [learner.update(batch) for _ in range(80)]
+    first, last = history[:5], history[-5:]
+    mean = lambda rows, key: float(np.mean([r[key] for r in rows]))  # noqa: E731
+    assert mean(last, "loss/critic") < 0.7 * mean(first, "loss/critic")
+    assert mean(last, "utility") > mean(first, "utility") + 0.05
+    for key in ("loss/critic", "loss/td", "loss/fv", "loss/actor", "utility", "fq/mean"):
+        assert np.isfinite(history[-1][key]), key
+    assert len(history[-1]["fq_pi"]) == 2
+
+
+@pytest.mark.parametrize("algo,no_fpl", CASES)
+@pytest.mark.parametrize("head", ["sigmoid", "linear"])
+def test_gradients_finite_at_fulfillments_0_and_1(algo, no_fpl, head):
+    learner = build(algo, no_fpl=no_fpl, critic_head=head)
+    batch = make_batch(n=1 if no_fpl else 2)
+    saw_grad = 0
+    for _ in range(4):  # past TD3's and CrossQ's delayed actor steps
+        metrics = learner.update(batch)
+        for value in metrics.values():
+            assert np.all(np.isfinite(value))
+        for p in learner.parameters():
+            assert torch.isfinite(p).all()
+            if p.grad is not None:
+                saw_grad += 1
+                assert torch.isfinite(p.grad).all()
+    assert saw_grad > 0
+
+
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_no_fpl_head_is_linear(algo):
+    # --no-fpl learns the env's unbounded reward: FQ must be able to leave [0, 1] (here towards r = fv = 5).
+    learner = build(algo, no_fpl=True, critic_head="sigmoid", **fast(algo))
+    batch = make_batch(n=1, reward_value=5.0)
+    for _ in range(100):
+        metrics = learner.update(batch)
+    assert metrics["fq/mean"] > 1.5
+
+
+# ---------------------------------------------------------------------------------------------- targets
+def twin_case():
+    # twin 0 is lower on objective 0, twin 1 on objective 1 (and the other way round on the second sample)
+    next_fq = torch.tensor([[[0.2, 0.9], [0.7, 0.1]],
+                            [[0.6, 0.3], [0.4, 0.8]]])  # (twins, batch, n)
+    reward = torch.tensor([[1.0, 0.0], [0.5, 0.5]])
+    terminated = torch.tensor([[0.0], [1.0]])
+    return reward, terminated, next_fq
+
+
+def test_td3_target_takes_the_per_objective_minimum():
+    from fplc.runtime.fpl_td3 import td_target
+
+    reward, terminated, next_fq = twin_case()
+    y = td_target(reward, terminated, next_fq, gamma=0.9)
+    # sample 0 bootstraps from min(0.2, 0.6) = 0.2 (twin 0) and min(0.9, 0.3) = 0.3 (twin 1); sample 1 ends
+    expected = torch.tensor([[0.1 * 1.0 + 0.9 * 0.2, 0.1 * 0.0 + 0.9 * 0.3], [0.05, 0.05]])
+    torch.testing.assert_close(y, expected)
+
+
+def test_td3_smoothing_noise_is_clipped_and_target_actions_stay_in_the_box():
+    learner = build("fpl-td3", policy_noise=10.0, noise_clip=0.5)
+    seen = []
+    learner.critic_target.forward = lambda obs, action: seen.append(action) or torch.zeros(2, len(obs), 2)
+    pi = torch.tanh(learner.actor_target(make_batch()["next_obs"]))
+    learner.target(make_batch())
+    delta = seen[0] - pi
+    assert seen[0].abs().max() <= 1.0
+    assert delta.abs().max() <= 0.5 + 1e-6 and delta.abs().max() > 0.25
+
+
+# ---------------------------------------------------------------------------------------------- checkpoints
+@pytest.mark.parametrize("algo,no_fpl", CASES)
+def test_state_dict_round_trip_resumes_bit_identically(algo, no_fpl):
+    n = 1 if no_fpl else 2
+    batches = [make_batch(n=n, seed=s) for s in range(10)]
+    obs = np.zeros(OBS_DIM, np.float32)
+    a = build(algo, no_fpl=no_fpl)
+    for batch in batches[:5]:
+        a.explore(obs)
+        a.update(batch)
+    buffer = io.BytesIO()
+    torch.save(a.state_dict(), buffer)
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)
+    b = build(algo, no_fpl=no_fpl, seed=7, init_seed=7)  # a different initialisation and generator: all restored
+    b.load_state_dict(state)
+    for batch in batches[5:]:
+        assert np.array_equal(a.explore(obs), b.explore(obs))
+        assert a.update(batch) == b.update(batch)
+    for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+
+
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_parameters_cover_every_network_tensor(algo):
+    learner = build(algo)
+    before = [p.clone() for p in learner.parameters()]
+    learner.update(make_batch())
+    changed = sum(not torch.equal(p, q) for p, q in zip(before, learner.parameters(), strict=True))
+    assert changed > 0
+
+
+# ---------------------------------------------------------------------------------------------- acting
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_explore_and_act_are_in_the_box(algo):
+    learner = build(algo)
+    for scale in (1.0, 1e4):  # 1e4: saturates tanh; still inside [-1, 1]
+        obs = np.full(OBS_DIM, scale, np.float32)
+        for action in (learner.act(obs), *(learner.explore(obs) for _ in range(20))):
+            assert action.shape == (ACT_DIM,)
+            assert np.all(np.abs(action) <= 1.0)
+    explored = np.array([learner.explore(np.zeros(OBS_DIM, np.float32)) for _ in range(20)])
+    assert explored.std(axis=0).min() > 0.0  # exploration does explore
+    assert np.array_equal(learner.act(obs), learner.act(obs))  # act is deterministic
+
+
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_policy_is_act_in_env_units_and_exports(algo):
+    learner = build(algo)
+    learner.update(make_batch())
+    policy = learner.policy()
+    obs = np.random.default_rng(1).normal(size=(5, OBS_DIM)).astype(np.float32)
+    expected = np.stack([learner.act(o) for o in obs]) * (HIGH - LOW) / 2 + (HIGH + LOW) / 2
+    with torch.no_grad():
+        batched = policy(torch.from_numpy(obs)).numpy()
+        single = policy(torch.from_numpy(obs[0])).numpy()
+        scripted = torch.jit.script(policy)(torch.from_numpy(obs)).numpy()
+        traced = torch.jit.trace(policy, torch.from_numpy(obs))(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(batched, expected, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(single, expected[0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(scripted, batched, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(traced, batched, rtol=1e-6, atol=1e-6)
+    learner.update(make_batch(seed=1))  # a snapshot: later learning does not change an exported policy
+    with torch.no_grad():
+        assert np.array_equal(policy(torch.from_numpy(obs)).numpy(), batched)
+
+
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_config_validation_names_the_field(algo):
+    config_class = module(algo).Config
+    with pytest.raises(ValueError, match="critic_head"):
+        config_class.from_dict({"critic_head": "relu"})
+    with pytest.raises(ValueError, match="alpha_fv"):
+        config_class.from_dict({"alpha_fv": -1.0})
+    assert config_class.from_dict({}).to_dict() == config_class().to_dict()
+
+
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_policy_exports_to_onnx(algo):
+    pytest.importorskip("onnx")
+    ort = pytest.importorskip("onnxruntime")
+    policy = build(algo).policy()
+    obs = np.random.default_rng(2).normal(size=(4, OBS_DIM)).astype(np.float32)
+    buffer = io.BytesIO()
+    torch.onnx.export(policy, (torch.from_numpy(obs),), buffer, dynamo=False, input_names=["obs"],
+                      dynamic_axes={"obs": {0: "batch"}})
+    session = ort.InferenceSession(buffer.getvalue())
+    (out,) = session.run(None, {"obs": obs})
+    with torch.no_grad():
+        np.testing.assert_allclose(out, policy(torch.from_numpy(obs)).numpy(), rtol=1e-5, atol=1e-6)
