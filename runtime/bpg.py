@@ -27,7 +27,7 @@ What the paper specifies, and where this file fills in what it leaves open (docs
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -35,18 +35,17 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from . import learner as _learner_api
+from .learner import LoopConfig, Problem
+
 
 # ---------------------------------------------------------------------------------------------- hyperparameters
 @dataclass
-class BPGConfig:
-    """BPG's hyperparameters. Defaults are the authors'; per-env overrides live next to the spec
-    (`specs/<name>.train.toml`, table `[train]`)."""
+class BPGConfig(LoopConfig):
+    """BPG's hyperparameters (the loop's `LoopConfig` fields first: gamma, batch_size, buffer_size,
+    learning_starts, updates_per_step, eval_episodes). Defaults are the authors'; per-env overrides live next to
+    the spec (`specs/<name>.train.toml`, table `[train]`)."""
 
-    gamma: float = 0.99  # discount factor γ
-    batch_size: int = 100  # transitions per gradient step
-    buffer_size: int = 100_000  # replay capacity (transitions)
-    learning_starts: int = 1000  # uniformly random actions before the first update
-    updates_per_step: int = 1  # gradient steps per env step once learning has started
     actor_lr: float = 3e-3  # Adam learning rate of the actor
     critic_lr: float = 3e-3  # Adam learning rate of the critic
     polyak: float = 0.99  # fraction of the target networks kept at each update (1 − τ)
@@ -56,35 +55,21 @@ class BPGConfig:
     alpha_fv: float = 0.75  # weight α_FV of the observed-value loss L_FV
     param_noise: float = 0.05  # σ: actor-weight noise std when utility is 0; scaled by (1 − u_last)
     max_grad_norm: float = 1.0  # gradient-norm clip for actor and critic
-    eval_episodes: int = 10  # deterministic episodes per evaluation
 
-    @classmethod
-    def from_dict(cls, values: dict) -> "BPGConfig":
-        """Build from a `[train]` table; unknown keys are an error that lists the known ones."""
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(values) - set(known))
-        if unknown:
-            raise ValueError(f"unknown hyperparameter(s) {', '.join(unknown)}; known: {', '.join(known)}")
-        converted = {}
-        for name, value in values.items():
-            default = getattr(cls, name, None)
-            if isinstance(default, tuple):
-                value = tuple(int(v) for v in value)
-            elif isinstance(default, bool):
-                value = bool(value)
-            elif isinstance(default, int):
-                if isinstance(value, float) and not value.is_integer():
-                    raise ValueError(f"{name} must be an integer, got {value}")
-                value = int(value)
-            elif isinstance(default, float):
-                value = float(value)
-            converted[name] = value
-        config = cls(**converted)
-        if config.critic_head not in ("sigmoid", "linear"):
-            raise ValueError(f"critic_head must be 'sigmoid' or 'linear', got {config.critic_head!r}")
-        if not 0.0 <= config.polyak < 1.0 or not 0.0 <= config.gamma < 1.0:
-            raise ValueError("polyak and gamma must lie in [0, 1)")
-        return config
+    def validate(self) -> None:
+        super().validate()
+        if self.critic_head not in ("sigmoid", "linear"):
+            raise ValueError(f"critic_head must be 'sigmoid' or 'linear', got {self.critic_head!r}")
+        if not 0.0 <= self.polyak < 1.0:
+            raise ValueError(f"polyak must lie in [0, 1), got {self.polyak}")
+        for name in ("actor_lr", "critic_lr", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.alpha_fv < 0 or self.param_noise < 0:
+            raise ValueError("alpha_fv and param_noise must be ≥ 0")
+
+
+Config = BPGConfig  # the name every learner module exports (fplc.runtime.learner)
 
 
 # ---------------------------------------------------------------------------------------------- networks
@@ -286,3 +271,56 @@ def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 def identity_utility(fq: torch.Tensor) -> torch.Tensor:
     """The `--no-fpl` ablation's utility: the single (scaled) Q-value of the env's reward."""
     return fq[..., 0]
+
+
+# ---------------------------------------------------------------------------------------------- the learner
+class Policy(nn.Module):
+    """The deterministic policy in the env's units: obs -> actor(obs) · scale + bias (export, load_policy)."""
+
+    def __init__(self, actor: Actor):
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor.to_env(self.actor(obs))
+
+
+class Learner(_learner_api.Learner):
+    """BPG behind the learner interface: `Agent` + parameter-noise exploration + `update`, as in the paper."""
+
+    algo = "bpg"
+
+    def __init__(self, problem: Problem, config: BPGConfig):
+        if problem.no_fpl and config.critic_head == "sigmoid":
+            config = replace(config, critic_head="linear")  # env rewards are not fulfillments: unbounded FQ
+        self.config, self.problem = config, problem
+        self.agent = Agent(problem.obs_dim, problem.act_dim, problem.n_objectives, problem.action_low,
+                           problem.action_high, config)
+        self.noise_gen = torch.Generator().manual_seed(problem.seed + 1)
+        self.u_last: float | None = None  # the latest batch utility: parameter noise shrinks as it grows
+
+    def explore(self, obs: np.ndarray) -> np.ndarray:
+        u_last = None if self.problem.no_fpl else self.u_last
+        return act(self.agent.actor, obs, noise_std(self.config, u_last), self.noise_gen)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return act(self.agent.actor, obs)
+
+    def update(self, batch: dict) -> dict:
+        metrics = update(self.agent, batch, self.problem.utility)
+        self.u_last = metrics["utility"]
+        return metrics
+
+    def policy(self) -> nn.Module:
+        return Policy(self.agent.actor)
+
+    def parameters(self):
+        return list(self.agent.parameters())
+
+    def state_dict(self) -> dict:
+        return {**self.agent.state_dict_full(), "noise_gen": self.noise_gen.get_state(), "u_last": self.u_last}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.agent.load_state_dict_full(state)
+        self.noise_gen.set_state(state["noise_gen"])
+        self.u_last = state["u_last"]

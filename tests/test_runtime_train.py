@@ -88,9 +88,9 @@ def test_resume_continues_bit_for_bit(tmp_path, stop):
     interrupted = new_trainer(tmp_path / "interrupted", steps=500)
     assert interrupted.run(_stop_at(interrupted, stop), progress_every=0.0) == "interrupted"
     assert interrupted.step == stop
-    resumed, csv_bytes = training.resume(interrupted.run_dir)
+    resumed = training.resume(interrupted.run_dir)
     assert resumed.step == stop
-    assert resumed.run(resume_bytes=csv_bytes) == "done"
+    assert resumed.run() == "done"
 
     assert rows(resumed.run_dir) == rows(straight.run_dir)
     assert all(torch.equal(a, b) for a, b in zip(weights(straight), weights(resumed)))
@@ -103,8 +103,8 @@ def test_resume_continues_bit_for_bit(tmp_path, stop):
 def test_a_finished_run_can_be_extended(tmp_path):
     trainer = new_trainer(tmp_path, steps=300)
     trainer.run()
-    resumed, csv_bytes = training.resume(trainer.run_dir, steps=450)
-    assert resumed.run(resume_bytes=csv_bytes) == "done" and resumed.step == 450
+    resumed = training.resume(trainer.run_dir, steps=450)
+    assert resumed.run() == "done" and resumed.step == 450
 
 
 def test_no_fpl_optimises_the_env_reward(tmp_path):
@@ -186,10 +186,10 @@ def test_cli_ctrl_c_saves_and_resumes(tmp_path):
     assert process.returncode == 130, stderr
     assert "checkpoint saved" in stderr and "Traceback" not in stderr
     (run_dir,) = tmp_path.iterdir()
-    state = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert 0 < state["step"] < 100000
-    resumed, csv_bytes = training.resume(run_dir, steps=state["step"] + 50)
-    assert resumed.run(resume_bytes=csv_bytes) == "done" and resumed.step == state["step"] + 50
+    resumed = training.resume(run_dir, steps=state["step"] + 50)
+    assert resumed.run() == "done" and resumed.step == state["step"] + 50
 
 
 def test_check_with_env_uses_the_adapters():

@@ -1,6 +1,7 @@
-"""`fplc train` (BPG on a spec and a Gymnasium env) and `fplc rollout` (evaluate a saved run).
+"""`fplc train` (a learner on a spec and a Gymnasium env) and `fplc rollout` (evaluate a saved run).
 
-The trainer (torch, gymnasium) is imported inside the commands, so `fplc check` and friends never load it.
+The trainer (torch, gymnasium) is imported inside the commands, so `fplc check` and friends never load it. The env
+id and the hyperparameters are resolved here, once, and passed down.
 """
 
 from __future__ import annotations
@@ -8,11 +9,12 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
 from . import EXIT_ERRORS, EXIT_OK, app, err, load_spec, out, usage_error
+
 
 
 def _runtime():
@@ -29,19 +31,45 @@ def _fulfillment_text(values: dict[str, float], width: int = 6) -> str:
     return shown + (f" … (+{len(items) - width})" if len(items) > width else "")
 
 
+def _duration(seconds: float | None) -> str:
+    if seconds is None or seconds != seconds or seconds == float("inf"):
+        return "–:––"
+    seconds = int(round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    return f"{hours}:{rest // 60:02d}:{rest % 60:02d}" if hours else f"{rest // 60}:{rest % 60:02d}"
+
+
+def eta(p) -> float | None:
+    """Seconds left at this process's rate; None before the rate is known."""
+    return (p.total - p.step) / p.steps_per_s if p.steps_per_s > 0 else None
+
+
+def eval_line(p) -> str:
+    """One evaluation, with the evaluation's own per-objective fulfillments (never a training episode's)."""
+    ev = p.last_eval
+    fulfillment = {k.rsplit("/", 1)[-1]: v for k, v in ev.items() if k.startswith("eval/fulfillment/")}
+    return (f"eval {p.last_eval_step:>{len(str(p.total))}}/{p.total}  return {ev['eval/return']:.1f}  "
+            f"utility {ev['eval/utility']:.3f}  fulfillment: {_fulfillment_text(fulfillment)}")
+
+
 class _Bar:
-    """A rich progress bar: env steps, steps/s, the actor's utility, the last episode's fulfillment per leaf."""
+    """A live bar that fits 80 columns (steps, rate, ETA, the actor's batch utility), with one line per
+    evaluation printed above it and kept."""
 
-    def __init__(self, total: int, start: int):
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    def __init__(self, total: int, start: int, console=None):
+        from rich.progress import BarColumn, Progress, TextColumn
 
+        self.console = console or err
         self.progress = Progress(
-            TextColumn("[bold]train"), BarColumn(bar_width=24), MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]:>6.0f} steps/s"), TimeElapsedColumn(),
-            TextColumn("u {task.fields[utility]}"), TextColumn("{task.fields[detail]}"),
-            console=err, transient=False,
+            TextColumn("[bold]train"), BarColumn(bar_width=16),
+            TextColumn("{task.fields[steps]}"), TextColumn("{task.fields[rate]:>5.0f} steps/s"),
+            TextColumn("ETA {task.fields[eta]}"), TextColumn("batch u {task.fields[utility]}"),
+            console=self.console, transient=False,
         )
-        self.task = self.progress.add_task("train", total=total, completed=start, rate=0.0, utility="–", detail="")
+        self.total = total
+        self.task = self.progress.add_task("train", total=total, completed=start, rate=0.0, utility="–",
+                                           steps=f"{start}/{total}", eta="–:––")
+        self.seen = None
 
     def __enter__(self):
         self.progress.start()
@@ -51,50 +79,112 @@ class _Bar:
         self.progress.stop()
 
     def __call__(self, p) -> None:
-        detail = _fulfillment_text(p.fulfillment)
-        if p.last_eval:
-            detail = f"eval return {p.last_eval['eval/return']:.1f}  " + detail
-        self.progress.update(self.task, completed=p.step, rate=p.steps_per_s,
-                             utility="–" if p.utility is None else f"{p.utility:.3f}", detail=detail)
+        if p.last_eval is not None and p.last_eval is not self.seen:
+            self.seen = p.last_eval
+            self.progress.console.print(eval_line(p), markup=False, highlight=False)
+        self.progress.update(self.task, completed=p.step, rate=p.steps_per_s, steps=f"{p.step}/{p.total}",
+                             eta=_duration(eta(p)), utility="–" if p.utility is None else f"{p.utility:.3f}")
 
 
 class _Lines:
-    """Progress for logs (stderr not a terminal): one line per evaluation."""
+    """Progress for logs (stderr not a terminal): one line per evaluation, with the rate and ETA."""
 
-    def __init__(self):
+    def __init__(self, console=None):
         self.seen = None
+        self.console = console or err
 
     def __call__(self, p) -> None:
         if p.last_eval is not None and p.last_eval is not self.seen:
             self.seen = p.last_eval
-            err.print(f"step {p.last_eval_step}/{p.total}  {p.steps_per_s:.0f} steps/s  eval return "
-                      f"{p.last_eval['eval/return']:.1f}  utility {p.last_eval['eval/utility']:.3f}  "
-                      f"{_fulfillment_text(p.fulfillment)}")
+            self.console.print(f"{eval_line(p)}  ({p.steps_per_s:.0f} steps/s, ETA {_duration(eta(p))})",
+                               markup=False, highlight=False)
+
+
+def _resume_conflicts(saved_options, **given) -> list[str]:
+    """Flags given with --resume that disagree with the run (a resumed run is the same run)."""
+    conflicts = []
+    for name, value in given.items():
+        if value is None or value is False:
+            continue
+        have = getattr(saved_options, name)
+        if name == "spec_path":
+            continue
+        if value != have:
+            conflicts.append(f"--{name.replace('_', '-')} {value} (the run has {have})")
+    return conflicts
 
 
 @app.command()
 def train(
     spec_path: Optional[Path] = typer.Argument(None, metavar="SPEC", help="The .fpl spec (omit with --resume)."),
     env: Optional[str] = typer.Option(None, "--env", help="Gymnasium env id, e.g. Pendulum-v1, Hopper-v5."),
-    steps: Optional[int] = typer.Option(None, "--steps", help="Total env steps [default: 10000; a resumed run "
-                                        "keeps its own unless given]."),
-    seed: int = typer.Option(0, "--seed", help="Seed of every random stream; same seed, same run (CPU)."),
+    algo: Optional[str] = typer.Option(None, "--algo", help="Learner: bpg (the paper's), fpl-td3, fpl-sac, "
+                                       "fpl-crossq.  [default: bpg]"),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Total env steps (a resumed run keeps its own "
+                                        "unless given).  [default: 10000]"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of every random stream; same seed, same run "
+                                       "(same machine, threads and library versions).  [default: 0]"),
     out_dir: Path = typer.Option(Path("runs"), "--out", help="Where run directories are created."),
     resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory."),
-    eval_every: int = typer.Option(1000, "--eval-every", help="Evaluate (10 deterministic episodes) every N steps."),
-    threads: int = typer.Option(1, "--threads", help="torch intra-op threads; 1 is fastest for BPG's small nets."),
+    eval_every: Optional[int] = typer.Option(None, "--eval-every", help="Evaluate (deterministic episodes) every "
+                                             "N steps; 0: only at the end.  [default: 1000]"),
+    checkpoint_every: Optional[int] = typer.Option(None, "--checkpoint-every", help="Checkpoint every N env "
+                                                   "steps, besides every evaluation; 0: off.  [default: 5000]"),
+    checkpoint_seconds: Optional[float] = typer.Option(None, "--checkpoint-seconds", help="Checkpoint every T "
+                                                       "seconds; 0: off.  [default: 300]"),
+    config_file: Optional[Path] = typer.Option(None, "--config", help="A TOML file of hyperparameters "
+                                               "([train], [train.<algo>], ...), applied after the spec's "
+                                               "side file."),
+    sets: List[str] = typer.Option([], "--set", help="One hyperparameter, key=value (repeatable), applied last."),
+    threads: int = typer.Option(1, "--threads", help="torch intra-op threads; 1 is fastest for these small nets."),
     no_fpl: bool = typer.Option(False, "--no-fpl", help="Ablation: optimise the env's scalar reward instead."),
-    quiet: bool = typer.Option(False, "--quiet", help="No progress bar (the CSV is written as always)."),
+    tensorboard: bool = typer.Option(False, "--tensorboard", help="Also write TensorBoard events to "
+                                     "<run>/tensorboard/."),
+    wandb: bool = typer.Option(False, "--wandb", help="Also log to Weights & Biases (pip install wandb)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress display (the CSV is written as always)."),
 ) -> None:
-    """Train a policy with Balanced Policy Gradient on SPEC's utility in env ENV; logs to runs/<...>/metrics.csv."""
+    """Train a policy on SPEC's utility in env ENV (BPG by default); logs to runs/<...>/metrics.csv."""
     adapters, training = _runtime()
-    if threads < 1 or (steps is not None and steps < 1) or eval_every < 0:
+    if threads < 1 or (steps is not None and steps < 1) or (eval_every is not None and eval_every < 0):
         raise usage_error("--threads and --steps must be ≥ 1, --eval-every ≥ 0")
+    if (checkpoint_every is not None and checkpoint_every < 0) or \
+            (checkpoint_seconds is not None and not checkpoint_seconds >= 0):
+        raise usage_error("--checkpoint-every and --checkpoint-seconds must be ≥ 0")
+    if seed is not None and not 0 <= seed < 2**32:
+        raise usage_error(f"--seed must lie in [0, 2^32), got {seed}")
+    if algo is not None and algo not in training.ALGOS:
+        raise usage_error(f"unknown --algo {algo!r}; known: {', '.join(training.ALGOS)}")
+    if wandb:
+        try:
+            import wandb as _wandb  # noqa: F401
+        except ImportError:
+            raise usage_error("--wandb needs Weights & Biases: pip install wandb") from None
+    try:
+        set_values = training.parse_sets(sets)
+    except ValueError as error:
+        raise usage_error(str(error)) from None
     try:
         if resume is not None:
             if not resume.is_dir():
                 raise usage_error(f"--resume: no such run directory: {resume}")
-            trainer, csv_bytes = training.resume(resume, steps=steps, threads=threads)
+            saved = training.load_run(resume, f"{resume} has no checkpoint.pt to resume from")
+            conflicts = _resume_conflicts(saved.options, env_id=env and adapters.resolve_id(env)[0], seed=seed,
+                                          no_fpl=no_fpl, algo=algo)
+            if spec_path is not None or config_file is not None or set_values:
+                conflicts.append("a SPEC, --config or --set (a resumed run keeps its spec and hyperparameters)")
+            if conflicts:
+                raise usage_error(f"--resume continues {resume} as it was started; these disagree with it: "
+                                  f"{'; '.join(conflicts)}. Start a new run to change them.")
+            trainer = training.resume(resume, steps=steps, threads=threads, eval_every=eval_every,
+                                      checkpoint_every=checkpoint_every, checkpoint_seconds=checkpoint_seconds,
+                                      tensorboard=tensorboard or None, wandb=wandb or None)
+            for notice in trainer.notices:
+                err.print(f"note: {notice}")
+            if trainer.finished:
+                trainer.close()
+                out.print(f"{resume}: already finished at step {trainer.step} of {trainer.options.steps}; "
+                          f"nothing to do (pass --steps N to extend it)")
+                raise typer.Exit(EXIT_OK)
             err.print(f"resuming {resume} at step {trainer.step} of {trainer.options.steps}")
         else:
             if spec_path is None or env is None:
@@ -102,13 +192,20 @@ def train(
             env_id, notice = adapters.resolve_id(env)
             if notice:
                 err.print(f"note: {notice}")
+            training.check_env_id(env_id)
             spec = load_spec(spec_path)
-            options = training.RunOptions(spec_path=str(spec_path), env_id=env, steps=steps or 10_000, seed=seed,
-                                          out=str(out_dir), eval_every=eval_every, threads=threads, no_fpl=no_fpl)
-            trainer = training.start(options, spec)
-            csv_bytes = None
-            if options.overrides_path:
-                err.print(f"hyperparameter overrides from {options.overrides_path}")
+            chosen = algo or training.DEFAULT_ALGO
+            config, sources = training.resolve_config(spec_path, env_id, chosen, config_file, set_values)
+            options = training.RunOptions(
+                spec_path=str(spec_path), env_id=env_id, steps=steps or 10_000, seed=seed or 0, out=str(out_dir),
+                eval_every=1000 if eval_every is None else eval_every, threads=threads, no_fpl=no_fpl,
+                overrides_path=sources[0] if sources else None, algo=chosen,
+                checkpoint_every=5000 if checkpoint_every is None else checkpoint_every,
+                checkpoint_seconds=300.0 if checkpoint_seconds is None else checkpoint_seconds,
+                tensorboard=tensorboard, wandb=wandb)
+            trainer = training.start(options, spec, config)
+            if sources:
+                err.print(f"hyperparameters from {', '.join(sources)}")
     except adapters.AdapterError as error:
         raise usage_error(str(error)) from None
     except training.TrainError as error:
@@ -118,16 +215,18 @@ def train(
     previous = training.install_interrupt(trainer)
     try:
         if quiet:
-            status = trainer.run(None, resume_bytes=csv_bytes)
+            status = trainer.run(None)
         elif not err.is_terminal:  # a log file: one line per evaluation instead of a bar
-            status = trainer.run(_Lines(), resume_bytes=csv_bytes)
+            status = trainer.run(_Lines())
         else:
             with _Bar(trainer.options.steps, trainer.step) as bar:
-                status = trainer.run(bar, resume_bytes=csv_bytes)
+                status = trainer.run(bar)
+    except OSError as error:  # a full disk or a vanished run folder while writing
+        err.print(f"[bold red]error[/]: cannot write the run: {error.strerror or error}; the last checkpoint is "
+                  f"intact (resume with `fplc train --resume {trainer.run_dir}`)", markup=True)
+        raise typer.Exit(EXIT_ERRORS) from None
     finally:
-        import signal
-
-        signal.signal(signal.SIGINT, previous)
+        training.restore_interrupt(previous)
     run_dir = trainer.run_dir
     if status == "interrupted":
         err.print(f"interrupted at step {trainer.step}: checkpoint saved; continue with "
@@ -152,6 +251,8 @@ def rollout(
     adapters, training = _runtime()
     if episodes < 1:
         raise usage_error("--episodes must be ≥ 1")
+    if seed is not None and not 0 <= seed < 2**32:
+        raise usage_error(f"--seed must lie in [0, 2^32), got {seed}")
     if not run.is_dir():
         raise usage_error(f"no such run directory: {run}")
     try:
