@@ -19,7 +19,7 @@ torch.set_num_threads(1)
 import fplc  # noqa: E402
 from fplc.runtime.learner import ALGOS, Problem, make_learner  # noqa: E402
 
-LEARNERS = ["fpl-td3"]
+LEARNERS = ["fpl-td3", "fpl-sac"]
 SPEC = "fulfillment a, b\nutility = a ∧^-1 b"
 LOW, HIGH = np.array([-2.0, 0.0]), np.array([2.0, 1.0])  # an asymmetric box, so scale and bias both matter
 OBS_DIM, ACT_DIM, BATCH = 3, 2, 32
@@ -144,6 +144,46 @@ def test_td3_target_takes_the_per_objective_minimum():
     # sample 0 bootstraps from min(0.2, 0.6) = 0.2 (twin 0) and min(0.9, 0.3) = 0.3 (twin 1); sample 1 ends
     expected = torch.tensor([[0.1 * 1.0 + 0.9 * 0.2, 0.1 * 0.0 + 0.9 * 0.3], [0.05, 0.05]])
     torch.testing.assert_close(y, expected)
+
+
+def test_sac_soft_target_takes_the_per_objective_minimum_and_clips():
+    from fplc.runtime.fpl_sac import soft_td_target
+
+    reward, terminated, next_fq = twin_case()
+    log_prob = torch.tensor([2.0, -3.0])
+    gamma, alpha = 0.9, 0.5
+    y = soft_td_target(reward, terminated, next_fq, log_prob, gamma, alpha, clip=False)
+    bonus = -(1 - gamma) * alpha * 2.0  # −(1 − γ) α log π(a′|s′), the same for every objective
+    expected = torch.tensor([[0.1 + 0.9 * (0.2 + bonus), 0.9 * (0.3 + bonus)], [0.05, 0.05]])
+    torch.testing.assert_close(y, expected)
+    # with the sigmoid head, a target pushed out of [0, 1] by the entropy term is clipped back into it
+    high = soft_td_target(torch.ones(2, 2), torch.zeros(2, 1), torch.ones(2, 2, 2), torch.tensor([-30.0, 30.0]),
+                          gamma, 1.0, clip=True)
+    assert torch.equal(high, torch.tensor([[1.0, 1.0], [0.0, 0.0]]))
+
+
+def test_sac_log_prob_is_the_squashed_gaussian_density():
+    from fplc.runtime.fpl_sac import SquashedGaussianActor
+
+    torch.manual_seed(0)
+    actor = SquashedGaussianActor(OBS_DIM, ACT_DIM, (8,))
+    obs = torch.randn(6, OBS_DIM)
+    action, log_prob = actor.sample(obs, torch.Generator().manual_seed(0))
+    mean, log_std = actor(obs)
+    pre = torch.atanh(action.double())
+    normal = torch.distributions.Normal(mean.double(), log_std.double().exp())
+    expected = (normal.log_prob(pre) - torch.log1p(-action.double().square())).sum(-1)
+    torch.testing.assert_close(log_prob.double(), expected, rtol=1e-4, atol=1e-4)
+
+
+def test_sac_temperature_moves_towards_the_target_entropy():
+    learner = build("fpl-sac", alpha_lr=0.1)
+    before = float(learner.temperature.alpha)
+    learner.temperature.update(torch.full((8,), 5.0))  # log π = 5: entropy −5 < target −2, so α must grow
+    assert float(learner.temperature.alpha) > before
+    learner.temperature.update(torch.full((8,), -5.0))
+    learner.temperature.update(torch.full((8,), -5.0))
+    assert float(learner.temperature.alpha) < before
 
 
 def test_td3_smoothing_noise_is_clipped_and_target_actions_stay_in_the_box():
