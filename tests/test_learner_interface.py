@@ -1,0 +1,163 @@
+"""The learner interface and the loop that drives it: BPG's numbers are unchanged by the refactor, and the loop,
+driven with a stub learner, asks for exactly what the interface promises."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("gymnasium")
+
+import fplc  # noqa: E402
+from fplc.runtime import learner as learner_api  # noqa: E402
+from fplc.runtime import train as training  # noqa: E402
+from fplc.runtime.bpg import BPGConfig  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "specs" / "pendulum.fpl"
+REFERENCE = Path(__file__).with_name("data") / "bpg_reference.npz"
+
+
+def test_bpg_gives_the_weights_and_rows_of_the_trainer_before_the_learner_interface(tmp_path):
+    # tests/data/make_bpg_reference.py wrote these with the pre-interface trainer (commit fa08eaa), same machine kind.
+    reference = np.load(REFERENCE)
+    options = training.RunOptions(spec_path=str(SPEC), env_id="Pendulum-v1", steps=600, seed=3, out=str(tmp_path),
+                                  eval_every=200)
+    config = BPGConfig(learning_starts=100, batch_size=32, actor_hidden=(16,), critic_hidden=(32, 32),
+                       eval_episodes=2, polyak=0.9)
+    trainer = training.start(options, fplc.load(SPEC), config)
+    assert trainer.run() == "done"
+    params = trainer.learner.parameters()
+    assert len(params) == 20
+    for i, p in enumerate(params):
+        np.testing.assert_array_equal(p.detach().numpy(), reference[f"w{i}"], err_msg=f"tensor {i}")
+    with open(trainer.run_dir / "metrics.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    columns = list(reference["columns"])
+    assert np.array_equal(np.array([[row[c] for c in columns] for row in table]), reference["rows"])
+
+
+class StubLearner(learner_api.Learner):
+    """Records what the loop asks; acts with a constant action; its state is its counters."""
+
+    algo = "bpg"
+
+    def __init__(self, problem, config):
+        self.problem, self.config = problem, config
+        self.calls = {"explore": 0, "act": 0, "update": 0}
+        self.batch_shapes = set()
+        self.weight = torch.zeros(1)
+
+    def explore(self, obs):
+        self.calls["explore"] += 1
+        assert obs.shape == (self.problem.obs_dim,)
+        return np.full(self.problem.act_dim, 0.5)
+
+    def act(self, obs):
+        self.calls["act"] += 1
+        return np.zeros(self.problem.act_dim)
+
+    def update(self, batch):
+        self.calls["update"] += 1
+        self.batch_shapes.add(tuple((k, tuple(v.shape)) for k, v in sorted(batch.items())))
+        assert all(v.dtype == torch.float32 for v in batch.values())
+        assert float(batch["fv"].min()) >= 0.0 and float(batch["fv"].max()) <= 1.0
+        self.weight += 1
+        return {"utility": 0.25, "loss/critic": 1.0 / self.calls["update"]}
+
+    def policy(self):
+        return torch.nn.Identity()
+
+    def parameters(self):
+        return [self.weight]
+
+    def state_dict(self):
+        return {"calls": dict(self.calls), "weight": self.weight.clone()}
+
+    def load_state_dict(self, state):
+        self.calls = dict(state["calls"])
+        self.weight = state["weight"].clone()
+
+
+@pytest.fixture
+def stub(monkeypatch):
+    made = []
+
+    def make(algo, problem, config):
+        made.append(StubLearner(problem, config))
+        return made[-1]
+
+    monkeypatch.setattr(training, "make_learner", make)
+    return made
+
+
+def test_the_loop_drives_a_learner_only_through_the_interface(tmp_path, stub):
+    config = BPGConfig(learning_starts=100, batch_size=16, updates_per_step=2, eval_episodes=2)
+    options = training.RunOptions(spec_path=str(SPEC), env_id="Pendulum-v1", steps=450, seed=0, out=str(tmp_path),
+                                  eval_every=200)
+    trainer = training.start(options, fplc.load(SPEC), config)
+    assert trainer.run() == "done"
+    (learner,) = stub
+    # warm-up steps are the loop's uniform actions; after that every training action is the learner's
+    assert learner.calls["explore"] == 450 - 100
+    # updates begin once a finished episode is in the buffer (Pendulum: step 200), two per env step after it
+    assert learner.calls["update"] == 2 * (450 - 200)
+    # evaluations at 200, 400 and the end, two 200-step episodes each, through the deterministic policy
+    assert learner.calls["act"] == 3 * 2 * 200
+    assert learner.batch_shapes == {(("action", (16, 1)), ("fv", (16, 2)), ("next_obs", (16, 3)), ("obs", (16, 3)),
+                                     ("reward", (16, 2)), ("terminated", (16, 1)))}
+    assert learner.problem.n_objectives == 2 and learner.problem.seed == 0
+    assert trainer.u_last == 0.25
+    # the checkpoint holds the learner's own state, and resume hands it back
+    resumed = training.resume(trainer.run_dir, steps=500)
+    assert stub[-1].calls == learner.calls and torch.equal(stub[-1].weight, learner.weight)
+    resumed.close()
+
+
+def test_the_registry_knows_every_documented_algo():
+    assert list(learner_api.ALGOS) == ["bpg", "fpl-td3", "fpl-sac", "fpl-crossq"]
+    for algo in learner_api.ALGOS:
+        module = learner_api.learner_module(algo)
+        assert issubclass(module.Config, learner_api.LoopConfig)
+        assert module.Learner.algo == algo
+    with pytest.raises(ValueError, match="known: bpg"):
+        learner_api.learner_module("ppo")
+
+
+@pytest.mark.parametrize("values, message", [
+    ({"batch_size": -1}, "batch_size must be ≥ 1"),
+    ({"buffer_size": 0}, "buffer_size must be ≥ 1"),
+    ({"batch_size": "fast"}, "batch_size must be an integer, got 'fast'"),
+    ({"actor_lr": "fast"}, "actor_lr must be a number"),
+    ({"actor_hidden": [32, 0]}, "actor_hidden must be a list of positive integers"),
+    ({"polyack": 0.9}, "unknown hyperparameter"),
+])
+def test_bad_hyperparameters_name_their_key(values, message):
+    with pytest.raises(ValueError, match=message):
+        BPGConfig.from_dict(values)
+
+
+def test_config_tables_per_algo_and_env(tmp_path):
+    spec = tmp_path / "p.fpl"
+    spec.write_text(SPEC.read_text())
+    (tmp_path / "p.train.toml").write_text(
+        '[train]\npolyak = 0.8\n[train."Hopper-v5"]\nactor_lr = 1e-3\n'
+        '[train.fpl-td3]\nbatch_size = 77\n[train.fpl-td3."Hopper-v5"]\nbatch_size = 78\n')
+    assert training.resolve_config(spec, "Pendulum-v1", "bpg")[0].polyak == 0.8
+    assert training.resolve_config(spec, "Hopper-v5", "bpg")[0].actor_lr == 1e-3
+    td3, _ = training.resolve_config(spec, "Pendulum-v1", "fpl-td3")
+    assert td3.batch_size == 77  # and BPG's [train] keys are not applied to another learner
+    assert training.resolve_config(spec, "Hopper-v5", "fpl-td3")[0].batch_size == 78
+    extra = tmp_path / "more.toml"
+    extra.write_text("[train]\nbatch_size = 12\n")
+    config, sources = training.resolve_config(spec, "Pendulum-v1", "bpg", extra, {"polyak": "0.5"})
+    assert (config.batch_size, config.polyak) == (12, 0.5) and sources[-1] == "--set"
+    with pytest.raises(training.TrainError, match=r"more.toml \[train\]: batch_size must be an integer, got 'x'"):
+        extra.write_text('[train]\nbatch_size = "x"\n')
+        training.resolve_config(spec, "Pendulum-v1", "bpg", extra)
+    with pytest.raises(training.TrainError, match="--set polyak: polyak must be a number"):
+        training.resolve_config(spec, "Pendulum-v1", "bpg", None, {"polyak": "fast"})
