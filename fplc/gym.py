@@ -45,15 +45,21 @@ This module imports gymnasium; `import fplc` does not import it.
 
 from __future__ import annotations
 
+import sys
+from functools import partial
 from pathlib import Path
-from typing import Any, SupportsFloat
+from typing import Any, Callable, Sequence, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 
 from .spec import Spec
 
-__all__ = ["FulfillmentWrapper", "ScalarizedWrapper"]
+__all__ = ["FulfillmentWrapper", "ScalarizedWrapper", "SignalWrapper", "VectorFulfillmentWrapper",
+           "VectorScalarizedWrapper", "make_vec"]
+
+_SCALAR_HINT = ("use fplc.gym.ScalarizedWrapper, whose reward is the spec's utility of the step (one float), or a "
+                "multi-objective library (MO-Gymnasium's wrappers and MOSyncVectorEnv take the vector)")
 
 
 def _as_spec(spec: Spec | str | Path) -> Spec:
@@ -62,6 +68,61 @@ def _as_spec(spec: Spec | str | Path) -> Spec:
     import fplc
 
     return fplc.load(spec)
+
+
+class FulfillmentVector(np.ndarray):
+    """FulfillmentWrapper's reward: a float32 array of the fulfillments that refuses to become one float.
+
+    Single-objective code turns a reward into a float — stable-baselines3's `Monitor` calls `float(reward)` on
+    every step — and numpy would otherwise answer a bare "only length-1 arrays can be converted" (or take the
+    first fulfillment silently for a one-leaf spec). Everything else is a plain ndarray: arithmetic and
+    reductions on it give plain arrays and numbers.
+    """
+
+    def __float__(self):
+        raise TypeError(f"FulfillmentWrapper's reward is a vector of {self.size} fulfillments, not one number, and "
+                        f"this code needs a scalar reward (stable-baselines3 does): {_SCALAR_HINT}")
+
+    def __array_wrap__(self, array, context=None, return_scalar=False):
+        array = array.view(np.ndarray)
+        return array[()] if return_scalar else array
+
+    def __reduce__(self):  # pickled (an async vector env's pipe) as the plain array it is
+        return np.asarray(self).view(np.ndarray).__reduce__()
+
+
+# Where an env is made to hold one float reward per sub-env: Gymnasium's vector envs (exactly these classes, so
+# MO-Gymnasium's subclasses for vector rewards are not caught) and stable-baselines3's VecEnvs.
+_SCALAR_ONLY_MAKERS = {
+    ("registration.py", "create_single_env"): None,  # gymnasium.make_vec's per-env factory
+    ("sync_vector_env.py", "__init__"): "SyncVectorEnv",
+    ("async_vector_env.py", "__init__"): "AsyncVectorEnv",
+    ("async_vector_env.py", "_async_worker"): None,
+    ("dummy_vec_env.py", "__init__"): "DummyVecEnv",
+    ("subproc_vec_env.py", "_worker"): None,
+}
+
+
+def _made_for_a_scalar_vector_env() -> str | None:
+    """The vector env being built around the wrapper now, when that env keeps one float reward per sub-env.
+
+    Gymnasium's SyncVectorEnv stores each reward in a float64 array and fails with numpy's "setting an array
+    element with a sequence" on the first step; recognising its factory on the stack gives the user the reason
+    and the fix at construction instead.
+    """
+    frame = sys._getframe(2)
+    while frame is not None:
+        code = frame.f_code
+        key = (Path(code.co_filename).name, code.co_name)
+        if key in _SCALAR_ONLY_MAKERS:
+            module = frame.f_globals.get("__name__", "")
+            if module.startswith(("gymnasium.", "stable_baselines3.")):
+                cls = _SCALAR_ONLY_MAKERS[key]
+                this = frame.f_locals.get("self")
+                if cls is None or (this is not None and type(this).__name__ == cls):
+                    return "stable-baselines3's VecEnv" if module.startswith("stable") else "Gymnasium's vector env"
+        frame = frame.f_back
+    return None
 
 
 class _SpecRewards:
@@ -81,7 +142,10 @@ class _SpecRewards:
         # The adapter is made for the same id, then pointed at the user's env: its signal code reads the env it
         # is given (env.unwrapped's physics), and the copy it made only served to build its signal table.
         kwargs = {k: v for k, v in (env_spec.kwargs or {}).items() if k != "render_mode"}  # no second window
-        adapter = adapters.make(env_spec.id, **kwargs)
+        try:
+            adapter = adapters.make(env_spec.id, box_only=False, **kwargs)  # the wrappers take every space
+        except adapters.AdapterError as error:
+            raise ValueError(str(error)) from None
         adapter.env.close()
         if adapter.observation_space != env.observation_space or adapter.action_space != env.action_space:
             raise ValueError(f"{env_spec.id}: the env's spaces differ from the ones {env_spec.id} is made with; wrap the "
@@ -96,8 +160,23 @@ class _SpecRewards:
             raise ValueError("; ".join(problems))
         self.adapter = adapter
         self.spec = spec
+        self.leaves = tuple(spec.leaves)
         self.bounds = adapters.spec_signal_bounds(spec)
+        # One clip per signal: clipping to the adapter's range and then to the spec's is clipping to
+        # [clip(a_lo, s_lo, s_hi), clip(a_hi, s_lo, s_hi)] — the same values, half the numpy calls.
+        self._clip = {}
+        for name, (lo, hi) in self.bounds.items():
+            a_lo, a_hi = adapter._bounds[name]
+            self._clip[name] = (np.clip(a_lo, lo, hi), np.clip(a_hi, lo, hi))
         self.compiled = spec.compile("numpy")
+        self.on_reset()
+
+    def on_reset(self) -> None:
+        self.adapter.on_reset()
+        self._sum = np.zeros(len(self.leaves))
+        self._min = np.ones(len(self.leaves))
+        self._utility_sum = 0.0
+        self._length = 0
 
     def fulfillments(self, signals: dict[str, np.ndarray]) -> np.ndarray:
         inputs = {name: np.clip(signals[name], lo, hi) for name, (lo, hi) in self.bounds.items()}
@@ -106,27 +185,49 @@ class _SpecRewards:
     def utility(self, r: np.ndarray) -> float:
         return float(self.compiled.utility(r))
 
-    def step(self, env: gym.Env, action) -> tuple[Any, np.ndarray, bool, bool, dict, float]:
-        result = self.adapter.step(np.asarray(action))
-        space = env.observation_space
-        obs = np.asarray(result.obs, dtype=space.dtype).reshape(space.shape)
-        info = dict(result.info)
+    def step(self, action) -> tuple[Any, np.ndarray, bool, bool, dict, float]:
+        raw_obs, _, reward, terminated, truncated, info, values = self.adapter.step_values(action)
+        inputs = {name: np.minimum(np.maximum(np.asarray(values[name], dtype=np.float64), lo), hi)
+                  for name, (lo, hi) in self._clip.items()}
+        r = np.asarray(self.compiled.fulfillments(inputs), dtype=np.float64).reshape(-1)
         if "vector_reward" in info:  # an MO-Gymnasium env's own vector, kept apart from the fulfillments
+            info = dict(info)
             info["env_vector_reward"] = info.pop("vector_reward")
-        return obs, self.fulfillments(result.signals), result.terminated, result.truncated, info, result.reward
+        self._sum += r
+        np.minimum(self._min, r, out=self._min)
+        self._length += 1
+        return raw_obs, r, terminated, truncated, info, float(reward)
 
     def describe(self, r: np.ndarray) -> dict[str, float]:
-        return {leaf: float(value) for leaf, value in zip(self.spec.leaves, r)}
+        return dict(zip(self.leaves, r.tolist()))
+
+    def episode(self, utility_mean: float | None = None) -> dict:
+        """The summary of the episode that just ended: length, mean and minimum of each fulfillment, the utility
+        of the mean fulfillments (and the mean per-step utility, the scalarised return / length)."""
+        mean = self._sum / max(self._length, 1)
+        summary = {"length": self._length, "mean": self.describe(mean), "min": self.describe(self._min),
+                   "utility_of_mean": self.utility(mean)}
+        if utility_mean is not None:
+            summary["utility_mean"] = utility_mean
+        return summary
 
 
 class FulfillmentWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Reward = the fulfillment vector r ∈ [0, 1]^n of `spec` (float32, in `spec.leaves` order).
 
-    `info["fulfillments"]` has r by leaf name, `info["env_reward"]` the env's own reward. `spec` is a `Spec` or
-    the path of an `.fpl` file; every fulfillment must be defined from signals the env's adapter provides.
+    `info["fulfillments"]` has r by leaf name, `info["env_reward"]` the env's own reward, and at an episode's
+    last step `info["fpl"]["episode"]` its summary. `spec` is a `Spec` or the path of an `.fpl` file; every
+    fulfillment must be defined from signals the env's adapter provides. The reward is a vector: for code that
+    needs one float (stable-baselines3, Gymnasium's vector envs) use `ScalarizedWrapper`, or
+    `make_vec(..., scalarize=False)` for a batch of vector rewards.
     """
 
     def __init__(self, env: gym.Env, spec: Spec | str | Path):
+        maker = _made_for_a_scalar_vector_env()
+        if maker is not None:
+            raise ValueError(f"FulfillmentWrapper's reward is a vector of fulfillments, and {maker} keeps one float "
+                             f"reward per env: {_SCALAR_HINT}; for vector rewards in a vector env use "
+                             "fplc.gym.make_vec(env_id, spec, num_envs) (a VectorFulfillmentWrapper)")
         # Recorded so that env.spec can re-make the wrapped env (gymnasium's check_env and vector envs do).
         gym.utils.RecordConstructorArgs.__init__(self, spec=spec)
         gym.Wrapper.__init__(self, env)
@@ -142,20 +243,23 @@ class FulfillmentWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._rewards.adapter.on_reset()
+        self._rewards.on_reset()
         return obs, info
 
     def step(self, action):
-        obs, r, terminated, truncated, info, env_reward = self._rewards.step(self.env, action)
+        obs, r, terminated, truncated, info, env_reward = self._rewards.step(action)
         info = {**info, "fulfillments": self._rewards.describe(r), "env_reward": env_reward}
-        return obs, r.astype(np.float32), terminated, truncated, info
+        if terminated or truncated:
+            info["fpl"] = {"episode": self._rewards.episode()}
+        return obs, r.astype(np.float32).view(FulfillmentVector), terminated, truncated, info
 
 
 class ScalarizedWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Reward = u(r_t), the spec's utility of this step's fulfillments — the per-step scalarisation (a baseline).
 
-    `info["vector_reward"]` is r (MO-Gymnasium's `LinearReward` key), `info["fulfillments"]` r by leaf name and
-    `info["env_reward"]` the env's own reward. See the module docstring for why this is not what BPG optimises.
+    `info["vector_reward"]` is r (MO-Gymnasium's `LinearReward` key), `info["fulfillments"]` r by leaf name,
+    `info["utility"]` the reward, `info["env_reward"]` the env's own reward, and at an episode's last step
+    `info["fpl"]["episode"]` its summary. See the module docstring for why this is not what BPG optimises.
     """
 
     def __init__(self, env: gym.Env, spec: Spec | str | Path):
@@ -167,11 +271,176 @@ class ScalarizedWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self._rewards.adapter.on_reset()
+        self._rewards.on_reset()
         return obs, info
 
     def step(self, action) -> tuple[Any, SupportsFloat, bool, bool, dict]:
-        obs, r, terminated, truncated, info, env_reward = self._rewards.step(self.env, action)
+        obs, r, terminated, truncated, info, env_reward = self._rewards.step(action)
+        utility = self._rewards.utility(r)
+        self._rewards._utility_sum += utility
         info = {**info, "vector_reward": r.astype(np.float32), "fulfillments": self._rewards.describe(r),
-                "env_reward": env_reward}
-        return obs, self._rewards.utility(r), terminated, truncated, info
+                "utility": utility, "env_reward": env_reward}
+        if terminated or truncated:
+            rewards = self._rewards
+            info["fpl"] = {"episode": rewards.episode(rewards._utility_sum / max(rewards._length, 1))}
+        return obs, utility, terminated, truncated, info
+
+
+# ---------------------------------------------------------------------------------------------- vector envs
+class SignalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """The sub-env half of a vector wrapper: reports the adapter's signals in `info["fpl_signals"]`.
+
+    The env's reward and observations are untouched. Made by `make_vec`; by hand,
+    `gym.make_vec(id, n, wrappers=[partial(SignalWrapper, spec=SPEC)])` and then `VectorFulfillmentWrapper`.
+    Only the signals `spec` declares are reported, clipped to its ranges (so an async env sends little).
+    """
+
+    def __init__(self, env: gym.Env, spec: Spec | str | Path):
+        gym.utils.RecordConstructorArgs.__init__(self, spec=spec)
+        gym.Wrapper.__init__(self, env)
+        self._rewards = _SpecRewards(env, _as_spec(spec))
+        self.fpl_spec = self._rewards.spec
+        self.fpl_signal_names = tuple(self._rewards._clip)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._rewards.adapter.on_reset()
+        return obs, info
+
+    def step(self, action):
+        raw_obs, _, reward, terminated, truncated, info, values = self._rewards.adapter.step_values(action)
+        signals = {name: np.minimum(np.maximum(np.asarray(values[name], dtype=np.float64), lo), hi).reshape(-1)
+                   for name, (lo, hi) in self._rewards._clip.items()}
+        return raw_obs, reward, terminated, truncated, {**info, "fpl_signals": signals}
+
+
+class _VectorSpecRewards(gym.vector.VectorWrapper):
+    """Evaluates the spec once per batch, from the signals the sub-envs' SignalWrappers report.
+
+    Autoreset (Gymnasium 1.x): in NEXT_STEP mode (the default) the step after an episode's end only resets that
+    sub-env; it has no signals, and its reward is 0, as the vector env's own. In SAME_STEP mode the final step's
+    signals are in `infos["final_info"]`. DISABLED needs nothing. The episode summary of a sub-env whose episode
+    ended is in `infos["fpl"]["episode"]` (masked by `infos["fpl"]["_episode"]`).
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, spec: Spec | str | Path):
+        super().__init__(env)
+        self.fpl_spec = _as_spec(spec)
+        try:
+            names = env.get_attr("fpl_signal_names")
+        except AttributeError:
+            names = None
+        if not names or any(n is None for n in names):
+            raise ValueError(f"{type(self).__name__} needs sub-envs that report their signals: make the vector env "
+                             "with fplc.gym.make_vec(env_id, spec, num_envs), or pass "
+                             "wrappers=[functools.partial(fplc.gym.SignalWrapper, spec=spec)] to gymnasium.make_vec")
+        self.leaves = tuple(self.fpl_spec.leaves)
+        self.compiled = self.fpl_spec.compile("numpy")
+        self.signal_names = tuple(names[0])
+        self.autoreset_mode = self.env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+        n, k = self.num_envs, len(self.leaves)
+        self._sum, self._min = np.zeros((n, k)), np.ones((n, k))
+        self._utility_sum, self._length = np.zeros(n), np.zeros(n, dtype=np.int64)
+
+    def reset(self, *, seed=None, options=None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self._sum[:], self._min[:], self._utility_sum[:], self._length[:] = 0.0, 1.0, 0.0, 0
+        return obs, infos
+
+    def _batch(self, infos: dict, terminations, truncations) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(fulfillments (n, k), utilities (n,), mask of the sub-envs that stepped) for this step."""
+        n = self.num_envs
+        signals = infos.get("fpl_signals", {})
+        stepped = np.asarray(infos.get("_fpl_signals", np.zeros(n, dtype=bool)), dtype=bool).copy()
+        arrays = {name: np.array(signals[name], dtype=np.float64) if name in signals else None
+                  for name in self.signal_names}
+        final = infos.get("final_info", {})
+        if self.autoreset_mode == gym.vector.AutoresetMode.SAME_STEP and "fpl_signals" in final:
+            ended = np.asarray(final["_fpl_signals"], dtype=bool)
+            for name in self.signal_names:
+                column = final["fpl_signals"][name]
+                if arrays[name] is None:
+                    arrays[name] = np.zeros_like(np.asarray(column, dtype=np.float64))
+                arrays[name][ended] = column[ended]
+            stepped |= ended
+        if not stepped.any():
+            return np.zeros((n, len(self.leaves))), np.zeros(n), stepped
+        inputs = {name: arrays[name] for name in self.signal_names}
+        r = np.asarray(self.compiled.fulfillments(inputs), dtype=np.float64).reshape(n, -1)
+        u = np.asarray(self.compiled.utility(r), dtype=np.float64).reshape(n)
+        r[~stepped], u[~stepped] = 0.0, 0.0
+        return r, u, stepped
+
+    def step(self, actions):
+        obs, env_rewards, terminations, truncations, infos = self.env.step(actions)
+        r, u, stepped = self._batch(infos, terminations, truncations)
+        self._sum[stepped] += r[stepped]
+        self._min[stepped] = np.minimum(self._min[stepped], r[stepped])
+        self._utility_sum[stepped] += u[stepped]
+        self._length[stepped] += 1
+        infos = dict(infos)
+        infos.pop("fpl_signals", None)
+        infos.pop("_fpl_signals", None)
+        infos["fulfillments"] = {leaf: r[:, i] for i, leaf in enumerate(self.leaves)}
+        infos["_fulfillments"] = stepped
+        infos["env_reward"] = np.asarray(env_rewards)
+        ended = (np.asarray(terminations) | np.asarray(truncations)) & stepped
+        if ended.any():
+            length = np.maximum(self._length, 1)[:, None]
+            mean = self._sum / length
+            utility_of_mean = np.asarray(self.compiled.utility(mean), dtype=np.float64).reshape(-1)
+            infos["fpl"] = {"episode": {
+                "length": np.where(ended, self._length, 0),
+                "mean": {leaf: np.where(ended, mean[:, i], 0.0) for i, leaf in enumerate(self.leaves)},
+                "min": {leaf: np.where(ended, self._min[:, i], 0.0) for i, leaf in enumerate(self.leaves)},
+                "utility_of_mean": np.where(ended, utility_of_mean, 0.0),
+                "utility_mean": np.where(ended, self._utility_sum / length[:, 0], 0.0),
+            }, "_episode": ended}
+            self._sum[ended], self._min[ended], self._utility_sum[ended], self._length[ended] = 0.0, 1.0, 0.0, 0
+        return obs, self._reward(r, u, infos), terminations, truncations, infos
+
+    def _reward(self, r: np.ndarray, u: np.ndarray, infos: dict) -> np.ndarray:
+        raise NotImplementedError
+
+
+class VectorFulfillmentWrapper(_VectorSpecRewards):
+    """A vector env's rewards = the fulfillments, (num_envs, n) float32, the spec evaluated once per batch.
+
+    `infos["fulfillments"][leaf]` has each column, `infos["env_reward"]` the env's own rewards. The sub-envs must
+    report signals (`SignalWrapper`); `make_vec` builds the whole thing.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, spec: Spec | str | Path):
+        super().__init__(env, spec)
+        self.single_reward_space = gym.spaces.Box(0.0, 1.0, (len(self.leaves),), dtype=np.float32)
+        self.reward_space = gym.spaces.Box(0.0, 1.0, (self.num_envs, len(self.leaves)), dtype=np.float32)
+
+    def _reward(self, r, u, infos):
+        return r.astype(np.float32)
+
+
+class VectorScalarizedWrapper(_VectorSpecRewards):
+    """A vector env's rewards = u(r_t) per sub-env, (num_envs,) float32, the spec evaluated once per batch.
+
+    `infos["vector_reward"]` is r (num_envs, n), `infos["utility"]` the rewards in float64.
+    """
+
+    def _reward(self, r, u, infos):
+        infos["vector_reward"] = r.astype(np.float32)
+        infos["utility"] = u
+        return u.astype(np.float32)
+
+
+def make_vec(env_id: str, spec: Spec | str | Path, num_envs: int = 1, vectorization_mode: str = "sync", *,
+             scalarize: bool = False, vector_kwargs: dict | None = None,
+             wrappers: Sequence[Callable[[gym.Env], gym.Wrapper]] = (), **kwargs: Any) -> gym.vector.VectorEnv:
+    """`gymnasium.make_vec` with FPL rewards: a `VectorFulfillmentWrapper` (or, with `scalarize`, a
+    `VectorScalarizedWrapper`) over sub-envs that report their signals.
+
+    `wrappers` are applied to each sub-env after the `SignalWrapper` (which must see the env as gymnasium.make
+    returns it); `vector_kwargs` go to the vector env (e.g. `{"autoreset_mode": "SameStep"}`).
+    """
+    spec = _as_spec(spec)
+    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=vectorization_mode,
+                       vector_kwargs=vector_kwargs, wrappers=[partial(SignalWrapper, spec=spec), *wrappers], **kwargs)
+    return (VectorScalarizedWrapper if scalarize else VectorFulfillmentWrapper)(env, spec)

@@ -50,6 +50,7 @@ stored next observation is the true final one.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib
 import math
 import os
@@ -72,14 +73,30 @@ class Signal:
     lo: float
     hi: float
     doc: str = ""
+    # Per-element bounds where the elements differ (the generic obs and action: MountainCar's velocity is ±0.07
+    # inside a position range of [-1.2, 0.6]); None: every element is in [lo, hi], the hull.
+    lows: tuple[float, ...] | None = None
+    highs: tuple[float, ...] | None = None
+    # Per element, True where the bound was observed from random steps rather than given by the space
+    # (`observe_signals`: the space said ±inf); None: nothing observed.
+    observed: tuple[bool, ...] | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
         return () if self.size is None else (self.size,)
 
+    def element_bounds(self) -> list[tuple[float, float]]:
+        """(lo, hi) of every element (one pair for a scalar)."""
+        if self.lows is not None and self.highs is not None:
+            return list(zip(self.lows, self.highs))
+        return [(self.lo, self.hi)] * (1 if self.size is None else self.size)
+
     def describe(self) -> str:
         shape = "" if self.size is None else f"[{self.size}]"
-        return f"{self.name}{shape} in [{_num(self.lo)}, {_num(self.hi)}]"
+        bounds = self.element_bounds()
+        if len(set(bounds)) <= 1:
+            return f"{self.name}{shape} in [{_num(self.lo)}, {_num(self.hi)}]"
+        return f"{self.name}{shape} in " + ", ".join(f"[{_num(lo)}, {_num(hi)}]" for lo, hi in bounds)
 
 
 def _num(value: float) -> str:
@@ -117,30 +134,31 @@ class EnvAdapter:
                 warnings.filterwarnings("ignore", message=".*is out of date", category=DeprecationWarning)
             # The passive checker only re-validates what the env already guarantees, at a cost on every step.
             self.env = gym.make(env_id, render_mode=render_mode, disable_env_checker=True, **make_kwargs)
-        if not isinstance(self.env.observation_space, spaces.Box) or not isinstance(self.env.action_space, spaces.Box):
-            self.env.close()
-            raise AdapterError(
-                f"{env_id} has a {type(self.env.observation_space).__name__} observation space and a "
-                f"{type(self.env.action_space).__name__} action space; the trainer needs Box spaces for both "
-                f"(continuous control). Register an adapter with fplc.runtime.adapters.register to convert it."
-            )
         self.observation_space = self.env.observation_space
         self.action_space = self.env.action_space
-        self.obs_dim = int(np.prod(self.observation_space.shape))
-        self.act_dim = int(np.prod(self.action_space.shape))
-        self.action_low = np.asarray(self.action_space.low, dtype=np.float64).reshape(-1)
-        self.action_high = np.asarray(self.action_space.high, dtype=np.float64).reshape(-1)
-        obs_low = np.asarray(self.observation_space.low, dtype=np.float64).reshape(-1)
-        obs_high = np.asarray(self.observation_space.high, dtype=np.float64).reshape(-1)
+        try:
+            obs_low, obs_high = _space_bounds(self.observation_space)
+            self.action_low, self.action_high = _space_bounds(self.action_space)
+        except AdapterError as error:
+            self.env.close()
+            raise AdapterError(f"{env_id}: {error}; register an adapter with fplc.runtime.adapters.register "
+                               "to convert it") from None
+        # Box spaces on both sides: what the trainer needs (continuous control). Discrete and multi-discrete
+        # spaces are adapted too (for fplc.gym's wrappers): an index is a signal element like any other.
+        self.box_spaces = isinstance(self.observation_space, spaces.Box) and isinstance(self.action_space, spaces.Box)
+        self._discrete_action = not isinstance(self.action_space, spaces.Box)
+        self.obs_dim = int(obs_low.size)
+        self.act_dim = int(self.action_low.size)
         generic = [
-            Signal("obs", self.obs_dim, float(obs_low.min()), float(obs_high.max()), "the observation"),
-            Signal("action", self.act_dim, float(self.action_low.min()), float(self.action_high.max()),
-                   "the action as applied (clipped to the action box)"),
+            _generic_signal("obs", obs_low, obs_high, "the observation"),
+            _generic_signal("action", self.action_low, self.action_high,
+                            "the action as applied (clipped to the action box)" if not self._discrete_action
+                            else "the action index"),
         ]
         self.signals: dict[str, Signal] = {s.name: s for s in generic}
         self.signals.update({s.name: s for s in self.extra_signals()})
         self._bounds = {name: (s.lo, s.hi) for name, s in self.signals.items()}
-        # obs and action are clipped elementwise to their spaces (the table shows only the hull of those bounds).
+        # obs and action are clipped elementwise to their spaces.
         self._bounds["obs"] = (obs_low, obs_high)
         self._bounds["action"] = (self.action_low, self.action_high)
 
@@ -172,17 +190,33 @@ class EnvAdapter:
         return np.asarray(obs, dtype=np.float64).reshape(-1)
 
     def step(self, action: np.ndarray) -> Step:
-        applied = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), self.action_low, self.action_high)
-        obs, reward, terminated, truncated, info = self.env.step(applied.astype(self.action_space.dtype))
-        obs = np.asarray(obs, dtype=np.float64).reshape(-1)
-        values = {"obs": obs, "action": applied}
-        values.update(self.compute(obs, applied, info))
+        _, obs, reward, terminated, truncated, info, values = self.step_values(action)
         signals = {}
         for name, value in values.items():
             lo, hi = self._bounds[name]
-            signals[name] = np.clip(np.asarray(value, dtype=np.float64), lo, hi)
-        terminated, truncated = self.end_flags(bool(terminated), bool(truncated))
+            # minimum(maximum()) is np.clip (NaN stays NaN) at half the call cost.
+            signals[name] = np.minimum(np.maximum(np.asarray(value, dtype=np.float64), lo), hi)
         return Step(obs, float(reward), terminated, truncated, signals, info)
+
+    def step_values(self, action) -> tuple[Any, np.ndarray, Any, bool, bool, dict, dict[str, Any]]:
+        """One env step: (the env's observation as it returned it, that observation flat in float64, reward,
+        terminated, truncated, info, every signal's value *before* clipping to its range)."""
+        if self._discrete_action:
+            # An index (or indices) as the env takes it; the signal is that index, within the space.
+            raw = np.asarray(action).reshape(self.action_space.shape)
+            applied = np.minimum(np.maximum(raw.reshape(-1).astype(np.float64), self.action_low), self.action_high)
+            env_action = applied.astype(self.action_space.dtype).reshape(self.action_space.shape)
+            env_action = env_action[()] if env_action.ndim == 0 else env_action
+        else:
+            applied = np.asarray(action, dtype=np.float64).reshape(-1)
+            applied = np.minimum(np.maximum(applied, self.action_low), self.action_high)
+            env_action = applied.astype(self.action_space.dtype)
+        raw_obs, reward, terminated, truncated, info = self.env.step(env_action)
+        obs = np.asarray(raw_obs, dtype=np.float64).reshape(-1)
+        values = {"obs": obs, "action": applied}
+        values.update(self.compute(obs, applied, info))
+        terminated, truncated = self.end_flags(bool(terminated), bool(truncated))
+        return raw_obs, obs, reward, terminated, truncated, info, values
 
     # ------------------------------------------------------------------ checkpoints
     # Attributes of the adapter itself that belong to the episode in progress (e.g. finite-difference memory).
@@ -268,6 +302,30 @@ class EnvAdapter:
 
 class AdapterError(Exception):
     """An env cannot be adapted (unknown id, unsupported spaces); the message is for the user."""
+
+
+def _space_bounds(space) -> tuple[np.ndarray, np.ndarray]:
+    """Flat float64 (low, high) of every element of a Box, Discrete, MultiDiscrete or MultiBinary space."""
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Box):
+        low, high = space.low, space.high
+    elif isinstance(space, spaces.Discrete):
+        low, high = np.array([space.start]), np.array([space.start + space.n - 1])
+    elif isinstance(space, spaces.MultiDiscrete):
+        low, high = np.asarray(space.start), np.asarray(space.start) + np.asarray(space.nvec) - 1
+    elif isinstance(space, spaces.MultiBinary):
+        low, high = np.zeros(space.shape), np.ones(space.shape)
+    else:
+        raise AdapterError(f"a {type(space).__name__} space has no flat numeric elements to make signals of "
+                           "(Box, Discrete, MultiDiscrete and MultiBinary do)")
+    return (np.asarray(low, dtype=np.float64).reshape(-1).copy(), np.asarray(high, dtype=np.float64).reshape(-1).copy())
+
+
+def _generic_signal(name: str, low: np.ndarray, high: np.ndarray, doc: str) -> Signal:
+    per_element = len(set(zip(low.tolist(), high.tolist()))) > 1
+    return Signal(name, int(low.size), float(low.min()), float(high.max()), doc,
+                  tuple(low.tolist()) if per_element else None, tuple(high.tolist()) if per_element else None)
 
 
 # ---------------------------------------------------------------------------------------------- named adapters
@@ -457,13 +515,21 @@ def resolve_id(env_id: str) -> tuple[str, str | None]:
     return env_id, None
 
 
-def make(env_id: str, render_mode: str | None = None, **make_kwargs: Any) -> EnvAdapter:
-    """The adapter for `env_id`: a registered one, else the generic Box adapter. Raises AdapterError."""
+def make(env_id: str, render_mode: str | None = None, *, box_only: bool = True, **make_kwargs: Any) -> EnvAdapter:
+    """The adapter for `env_id`: a registered one, else the generic adapter. Raises AdapterError.
+
+    `box_only` (the trainer's rule) refuses envs whose observation or action space is not a Box; fplc.gym's
+    wrappers and `fplc signals` pass False and take Discrete, MultiDiscrete and MultiBinary spaces as well.
+    With `render_mode="rgb_array"` a MuJoCo env without a display gets an off-screen GL backend first
+    (`headless_gl`).
+    """
     _load_plugins()
     env_id, _ = resolve_id(env_id)
     factory = _REGISTRY.get(env_id, EnvAdapter)
+    if render_mode == "rgb_array":
+        headless_gl(env_id)
     try:
-        return factory(env_id, render_mode=render_mode, **make_kwargs)
+        adapter = factory(env_id, render_mode=render_mode, **make_kwargs)
     except AdapterError:
         raise
     except Exception as error:  # gymnasium raises many types for an unknown or broken id
@@ -472,6 +538,75 @@ def make(env_id: str, render_mode: str | None = None, **make_kwargs: Any) -> Env
         if isinstance(error, gym.error.Error) or isinstance(error, (ModuleNotFoundError, ImportError)):
             raise AdapterError(f"cannot make env {env_id!r}: {error}") from None
         raise
+    if box_only and not getattr(adapter, "box_spaces", True):
+        adapter.close()
+        raise AdapterError(
+            f"{env_id} has a {type(adapter.observation_space).__name__} observation space and a "
+            f"{type(adapter.action_space).__name__} action space; the trainer needs Box spaces for both "
+            f"(continuous control). fplc.gym's wrappers take it (for an RL library with discrete actions), or "
+            f"register an adapter with fplc.runtime.adapters.register to convert it."
+        )
+    return adapter
+
+
+# Off-screen GL backends MuJoCo can render with, in the order tried when there is no display.
+HEADLESS_BACKENDS = ("egl", "osmesa")
+_headless_choice: str | None = None
+
+
+def _is_mujoco(env_id: str) -> bool:
+    try:
+        import gymnasium as gym
+
+        entry = gym.spec(env_id).entry_point
+    except Exception:  # an unknown id: make() reports it
+        return False
+    return "mujoco" in str(entry if isinstance(entry, str) else getattr(entry, "__module__", "")).lower()
+
+
+def _gl_works(backend: str) -> bool:
+    """Whether MuJoCo can open an off-screen context with `backend`, tried in a child process: PyOpenGL fixes
+    its platform at first import, so a failed try in this process would spoil the next one."""
+    import subprocess
+    import sys
+
+    code = (f"from mujoco.{backend} import GLContext\n"
+            "c = GLContext(8, 8); c.make_current(); c.free()\n")
+    env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
+    try:
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, timeout=60).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def headless_gl(env_id: str) -> str | None:
+    """Before a MuJoCo env renders to arrays: the GL backend to use, set in MUJOCO_GL when it is unset.
+
+    With MUJOCO_GL set, or a display (DISPLAY / WAYLAND_DISPLAY), or on macOS and Windows, nothing changes
+    (returns None). Otherwise EGL, then OSMesa, are tried; when neither works the error says what to install.
+    """
+    global _headless_choice
+    import sys
+
+    if not _is_mujoco(env_id):
+        return None
+    if os.environ.get("MUJOCO_GL") or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    if sys.platform in ("darwin", "win32"):
+        return None
+    if _headless_choice is None:
+        for backend in HEADLESS_BACKENDS:
+            if _gl_works(backend):
+                _headless_choice = backend
+                break
+        else:
+            raise AdapterError(
+                f"{env_id} cannot render without a display: no off-screen OpenGL backend works here (tried "
+                f"MUJOCO_GL={' and '.join(HEADLESS_BACKENDS)}). hint: install EGL (Debian/Ubuntu: apt install "
+                "libegl1) or OSMesa (apt install libosmesa6), or run with a display, or set MUJOCO_GL yourself")
+    os.environ["MUJOCO_GL"] = _headless_choice
+    os.environ.setdefault("PYOPENGL_PLATFORM", _headless_choice)
+    return _headless_choice
 
 
 def signals_of(env_id: str) -> Mapping[str, Signal]:
@@ -481,6 +616,87 @@ def signals_of(env_id: str) -> Mapping[str, Signal]:
         return dict(adapter.signals)
     finally:
         adapter.close()
+
+
+OBSERVE_STEPS = 300
+
+
+def observe_signals(env_id: str, steps: int = OBSERVE_STEPS, seed: int = 0, box_only: bool = False) -> dict[str, Signal]:
+    """Every signal of `env_id` with per-element bounds; where the adapter's bound is ±inf, the range seen in
+    `steps` random steps (uniform actions from seed `seed`, resetting at episode ends), marked as observed.
+
+    An observed range is a sample, not a guarantee: a trained policy may well go beyond it.
+    """
+    adapter = make(resolve_id(env_id)[0], box_only=box_only)
+    try:
+        adapter.action_space.seed(seed)
+        adapter.reset(seed=seed)
+        seen_lo: dict[str, np.ndarray] = {}
+        seen_hi: dict[str, np.ndarray] = {}
+        for _ in range(steps):
+            step = adapter.step(np.asarray(adapter.action_space.sample()))
+            for name, value in step.signals.items():
+                flat = np.asarray(value, dtype=np.float64).reshape(-1)
+                seen_lo[name] = np.minimum(seen_lo.get(name, flat), flat)
+                seen_hi[name] = np.maximum(seen_hi.get(name, flat), flat)
+            if step.terminated or step.truncated:
+                adapter.reset()
+        out = {}
+        for name, signal in adapter.signals.items():
+            bounds = signal.element_bounds()
+            if not any(math.isinf(b) for pair in bounds for b in pair) or name not in seen_lo:
+                out[name] = signal
+                continue
+            lows, highs, observed = [], [], []
+            for (lo, hi), a, b in zip(bounds, seen_lo[name], seen_hi[name]):
+                flag = math.isinf(lo) or math.isinf(hi)
+                lows.append(float(a) if math.isinf(lo) else lo)
+                highs.append(float(b) if math.isinf(hi) else hi)
+                observed.append(flag)
+            out[name] = dataclasses.replace(signal, lo=min(lows), hi=max(highs), lows=tuple(lows), highs=tuple(highs),
+                                            observed=tuple(observed))
+        return out
+    finally:
+        adapter.close()
+
+
+def check_signal_ranges(spec, provided: Mapping[str, Signal], env_id: str) -> list[str]:
+    """Warnings (not errors) for declared ranges narrower than the env's: such values are clipped to the spec's
+    range before the fulfillments are computed, so the fulfillments stop following them there.
+
+    Compares element by element; an element whose env bound is ±inf is compared with its observed range when
+    `provided` comes from `observe_signals`, and is otherwise skipped (every finite range would be narrower).
+    """
+    warnings_ = []
+    for name, declared in spec.signals.items():
+        signal = provided.get(name)
+        if signal is None or signal.size != declared.size:
+            continue  # an error check_signals_against reports
+        narrower = []
+        for i, (lo, hi) in enumerate(signal.element_bounds()):
+            seen = signal.observed is not None and signal.observed[i]
+            # A float32 space's -1.2 is -1.2000000477 in float64: a spec that writes -1.2 is not narrower.
+            below = not math.isinf(lo) and lo < declared.lo - 1e-6 * max(1.0, abs(declared.lo))
+            above = not math.isinf(hi) and hi > declared.hi + 1e-6 * max(1.0, abs(declared.hi))
+            if below or above:
+                where = "" if signal.size is None else f"[{i}]"
+                narrower.append(f"{name}{where} {'reached' if seen else 'ranges over'} [{_num(lo)}, {_num(hi)}]")
+        if narrower:
+            observed = any(signal.observed or ())
+            warnings_.append(
+                f"signal {name!r} is declared in [{_num(declared.lo)}, {_num(declared.hi)}], narrower than {env_id}'s "
+                f"({'; '.join(narrower)}{' in random steps' if observed else ''}); values outside will be clipped")
+    return warnings_
+
+
+def signal_range_warnings(spec, env_id: str) -> list[str]:
+    """`check_signal_ranges` against `env_id`'s observed signals; [] when the env cannot be made (the
+    compatibility check reports that)."""
+    try:
+        provided = observe_signals(env_id)
+    except AdapterError:
+        return []
+    return check_signal_ranges(spec, provided, env_id)
 
 
 def check_signals(spec, env_id: str) -> list[str]:

@@ -221,3 +221,57 @@ def test_lander_state_cannot_be_snapshotted():
     adapter.reset(seed=0)
     assert adapter.snapshot() is None
     adapter.close()
+
+
+def test_discrete_env_is_adapted_when_box_only_is_off():
+    adapter = adapters.make("CartPole-v1", box_only=False)
+    assert not adapter.box_spaces
+    assert adapter.signals["action"].size == 1 and (adapter.signals["action"].lo, adapter.signals["action"].hi) == (0, 1)
+    adapter.reset(seed=0)
+    step = adapter.step(np.array(1))
+    assert np.array_equal(step.signals["action"], [1.0]) and step.obs.shape == (4,)
+    adapter.close()
+
+
+def test_generic_observation_bounds_are_per_element():
+    signal = adapters.signals_of("MountainCarContinuous-v0")["obs"]
+    np.testing.assert_allclose(signal.element_bounds(), [(-1.2, 0.6), (-0.07, 0.07)], rtol=1e-6)
+    assert "[-0.07, 0.07]" in signal.describe()
+
+
+def test_observed_bounds_replace_infinite_ones_and_are_marked():
+    observed = adapters.observe_signals("InvertedPendulum-v5", steps=200)
+    obs = observed["obs"]
+    assert obs.observed == (True,) * 4 and all(np.isfinite(b) for pair in obs.element_bounds() for b in pair)
+    assert observed["action"].observed is None  # the action box is finite: nothing to observe
+    cartpole = adapters.observe_signals("CartPole-v1", steps=200)["obs"]
+    assert cartpole.observed == (False, True, False, True)
+    np.testing.assert_allclose(cartpole.element_bounds()[0], (-4.8, 4.8), rtol=1e-6)
+
+
+def test_narrower_declared_ranges_are_warned_about():
+    provided = adapters.signals_of("MountainCarContinuous-v0")
+    narrow = fplc.loads("signal obs[2] in [-1, 0.5]\nfulfillment a = ramp(obs[0], -1, 0.5)\nutility = a\n")
+    (warning,) = adapters.check_signal_ranges(narrow, provided, "MountainCarContinuous-v0")
+    assert "obs[0] ranges over [-1.2, 0.6]" in warning and "clipped" in warning and "obs[1]" not in warning
+    wide = fplc.loads("signal obs[2] in [-1.2, 0.6]\nfulfillment a = ramp(obs[0], -1.2, 0.6)\nutility = a\n")
+    assert adapters.check_signal_ranges(wide, provided, "MountainCarContinuous-v0") == []
+    tiny = fplc.loads("signal obs[4] in [-0.01, 0.01]\nfulfillment a = ramp(obs[0], -0.01, 0.01)\nutility = a\n")
+    (warning,) = adapters.signal_range_warnings(tiny, "InvertedPendulum-v5")
+    assert "reached" in warning and "in random steps" in warning
+
+
+def test_headless_rendering_picks_a_backend_or_explains(monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(adapters, "_headless_choice", None)
+    assert adapters.headless_gl("Pendulum-v1") is None  # not MuJoCo: nothing to choose
+    monkeypatch.setattr(adapters, "_gl_works", lambda backend: False)
+    with pytest.raises(adapters.AdapterError, match="no off-screen OpenGL backend.*libegl1"):
+        adapters.make("InvertedPendulum-v5", render_mode="rgb_array")
+    monkeypatch.setattr(adapters, "_gl_works", lambda backend: backend == "osmesa")
+    assert adapters.headless_gl("InvertedPendulum-v5") == "osmesa"
+    import os
+
+    assert os.environ["MUJOCO_GL"] == "osmesa"
