@@ -520,9 +520,9 @@ class Trainer:
             if len(current) > len(expected):
                 self._file.truncate(len(expected))  # rows written after the checkpoint: they are written again
         else:
-            if current:
-                self.notices.append(f"{path} did not match the checkpoint (damaged or edited); it was rewritten "
-                                    f"from the checkpoint's copy")
+            if current or self._metrics_text != self._header():
+                self.notices.append(f"{path} was missing or did not match the checkpoint (damaged or edited); "
+                                    f"it was rewritten from the checkpoint's copy")
             self._file.close()
             atomic_write(path, expected)
             self._file = open(path, "a+b")

@@ -193,6 +193,8 @@ def train(
             if notice:
                 err.print(f"note: {notice}")
             training.check_env_id(env_id)
+            if out_dir.exists() and not out_dir.is_dir():
+                raise usage_error(f"--out {out_dir} is a file; give a folder for the run directories")
             spec = load_spec(spec_path)
             chosen = algo or training.DEFAULT_ALGO
             config, sources = training.resolve_config(spec_path, env_id, chosen, config_file, set_values)
