@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from . import ast, ir, ranges
 from .ast import Span
-from .diagnostics import Diagnostics
+from .diagnostics import Diagnostics, source_lines
 from .ranges import DomainIssue, Interval
 from .spec import FulfillmentInfo, SignalInfo, Spec
 
@@ -60,6 +60,12 @@ _INTERVAL_FUNCTIONS = {
 
 _SYMBOL = {"and": "∧", "or": "∨"}
 
+# The deepest formula, counted through the lets it uses (a let's body is as deep as if written in place). The
+# parser bounds one line's nesting (fplc.parser.MAX_DEPTH); this bounds a chain of lets, each using the one
+# above: the evaluator, the code generator and the bounds recurse over the formula, and 200 levels stay far
+# below Python's default recursion limit in each of them (tests/test_limits.py runs every pass at the limit).
+MAX_FORMULA_DEPTH = 200
+
 # Ranges are finite because the range proof needs them to be; an unbounded observation gets the range it takes.
 _FINITE_RANGE_HINT = ("signal ranges are finite: declare the range the values take in practice, e.g. `in [-10, 10]`; "
                       "the trainer clips each signal to its declared range, so the range proof stays true")
@@ -96,6 +102,7 @@ class _Checker:
         self.lets: dict[str, ir.Let] = {}
         self.leaves: list[str] = []
         self.later: dict[str, tuple[str, Span]] = {}  # every name declared anywhere, for "used before" messages
+        self.depths: dict[int, tuple[int, str | None]] = {}  # id(IR node) -> (depth, deepest let on the way)
 
     # ------------------------------------------------------------------ statements
     def run(self, module: ast.Module, filename: str) -> Spec | None:
@@ -125,8 +132,10 @@ class _Checker:
                     continue
                 utility_seen = statement
                 utility = self.formula(statement.formula)
+                if utility is not None and not self.shallow(utility, statement.span, "the utility"):
+                    utility = None
         if utility_seen is None:
-            last_line = max(1, len(self.source.rstrip("\n").split("\n")))
+            last_line = max(1, len(source_lines(self.source.rstrip("\n"))))
             self.d.error(
                 "FPL013",
                 Span(last_line, 1, last_line, 1),
@@ -254,8 +263,39 @@ class _Checker:
 
     def let(self, decl: ast.LetDecl) -> None:
         body = self.formula(decl.formula)
+        if body is not None and not self.shallow(ir.Let(decl.name, body), decl.span, f"`{decl.name}`"):
+            body = None
         if self.declare(decl.name, "let", decl.name_span) and body is not None:
             self.lets[decl.name] = ir.Let(decl.name, body)
+
+    def depth(self, node) -> tuple[int, str | None]:
+        """(levels of `node` counted through lets, the outermost let on its deepest path). Memoised per node,
+        so a let is measured once; the recursion is bounded by one line's nesting (earlier lets are known)."""
+        key = id(node)
+        if key not in self.depths:
+            deepest, via = 0, None
+            for kid in _formula_children(node):
+                d, v = self.depth(kid)
+                if d > deepest:
+                    deepest, via = d, v
+            self.depths[key] = (deepest + 1, node.name if isinstance(node, ir.Let) else via)
+        return self.depths[key]
+
+    def shallow(self, node, span: Span, what: str) -> bool:
+        levels, _ = self.depth(node)
+        if levels <= MAX_FORMULA_DEPTH:
+            return True
+        inner = node.body if isinstance(node, ir.Let) else node
+        _, via = max((self.depth(k) for k in _formula_children(inner)), default=(0, None))
+        self.d.error(
+            "FPL003",
+            span,
+            f"{what} nests {levels} levels deep counting the lets it uses; at most {MAX_FORMULA_DEPTH} are allowed",
+            hint="a chain of lets each built on the one before nests like one long formula: combine operands in "
+            "one n-ary mean (`∧^p(a, b, c, …)`) instead of a chain of two-operand ones",
+            notes=(f"its deepest path goes through `{via}`",) if via else (),
+        )
+        return False
 
     def unused(self) -> None:
         kinds = {"signal": ("FPL200", "no fulfillment is computed from it"),
@@ -550,6 +590,16 @@ class _Checker:
 
 
 # ---------------------------------------------------------------------------------------------- helpers
+def _formula_children(node) -> tuple:
+    if isinstance(node, ir.Mean):
+        return node.operands
+    if isinstance(node, ir.Let):
+        return (node.body,)
+    if isinstance(node, (ir.Not, ir.Offset, ir.Emphasis)):
+        return (node.operand,)
+    return ()
+
+
 def _span(expr) -> Span:
     return expr.span
 

@@ -121,23 +121,37 @@ def _display_width(text: str) -> int:
     return len(text)
 
 
-def render(diagnostic: Diagnostic, source: str, filename: str, color: bool = False) -> str:
-    """One diagnostic as text: the location line, the source line with an underline, then hint and notes."""
+def source_lines(source: str) -> list[str]:
+    """The lines of a spec as the parser numbers them: split at "\\n" only (after `\\r\\n` and `\\r` became "\\n",
+    as `fplc.read_source` and `fplc.loads` do). Not `splitlines()`: that also breaks at \\f, \\v, U+0085, U+2028
+    and U+2029, which the parser reads as characters of a line, and the caret would land on the wrong line."""
+    return source.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+
+
+def render(diagnostic: Diagnostic, source: str, filename: str, color: bool = False,
+           lines: list[str] | None = None) -> str:
+    """One diagnostic as text: the location line, the source line with an underline, then hint and notes.
+    `lines` is `source_lines(source)` when the caller renders many diagnostics of one file (it splits once)."""
     red, yellow, blue, bold, reset = ("\x1b[31m", "\x1b[33m", "\x1b[34m", "\x1b[1m", "\x1b[0m") if color else ("",) * 5
     tint = red if diagnostic.severity == "error" else yellow
     span = diagnostic.span
-    lines = source.splitlines()
+    if lines is None:
+        lines = source_lines(source)
     # The code is in the JSON output (`fplc check --json`), not the headline: the headline is for the person.
     where = f"{filename}:{span.line}:{span.column}" if span.line > 0 else filename
     head = f"{bold}{where}: {tint}{diagnostic.severity}{reset}{bold}: {diagnostic.message}{reset}"
     out = [head]
     if 1 <= span.line <= len(lines):
-        text = lines[span.line - 1].replace("\t", " ")
+        # One visible character per source character keeps the caret under its column, and no escape sequence or
+        # control character in a spec reaches the terminal.
+        text = lines[span.line - 1]
         if len(text) > 200:  # keep junk or minified input readable: show the neighbourhood of the caret
             start = max(0, span.column - 80)
             text, shift = text[start : start + 160], start
         else:
             shift = 0
+        if not text.isprintable():
+            text = "".join(c if c.isprintable() else " " if c == "\t" else "\ufffd" for c in text)
         gutter = f"  {span.line}"
         pad = " " * len(gutter)
         out.append(f"{blue}{gutter} |{reset} {text}")
@@ -161,4 +175,5 @@ def render(diagnostic: Diagnostic, source: str, filename: str, color: bool = Fal
 
 def render_all(diagnostics: list[Diagnostic], source: str, filename: str, color: bool = False) -> str:
     ordered = sorted(diagnostics, key=lambda d: (d.span.line, d.span.column, d.code))
-    return "\n".join(render(d, source, filename, color) for d in ordered)
+    lines = source_lines(source)  # once per file, not once per diagnostic (32k bad lines took 26 s)
+    return "\n".join(render(d, source, filename, color, lines) for d in ordered)

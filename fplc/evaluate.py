@@ -44,25 +44,40 @@ def power_mean(values: list[np.ndarray], p: float) -> np.ndarray:
 
 
 def formula_value(node: ir.FormulaIR, leaves: np.ndarray, lets: dict[str, np.ndarray] | None = None) -> np.ndarray:
-    """u(node) for leaves of shape (..., n). Records every let's value in `lets` when given."""
+    """u(node) for leaves of shape (..., n). Records every let's value in `lets` when given.
+
+    Each node is evaluated once per call, however often it is reached: a let used twice is one object used
+    twice, and without the memo `let l{i} = l{i-1} ∧ ¬l{i-1}` would cost 2^i evaluations.
+    """
+    return _formula(node, leaves, lets, {})
+
+
+def _formula(node, leaves: np.ndarray, lets, memo: dict[int, np.ndarray]) -> np.ndarray:
+    key = id(node)  # the IR is alive for the whole call, so an id names one node
+    if key not in memo:
+        memo[key] = _formula_once(node, leaves, lets, memo)
+    return memo[key]
+
+
+def _formula_once(node, leaves: np.ndarray, lets, memo) -> np.ndarray:
     if isinstance(node, ir.Leaf):
         return np.clip(leaves[..., node.index], 0.0, 1.0)
     if isinstance(node, ir.Const):
         return np.full(leaves.shape[:-1], node.value)
     if isinstance(node, ir.Mean):
-        values = [formula_value(o, leaves, lets) for o in node.operands]
+        values = [_formula(o, leaves, lets, memo) for o in node.operands]
         if node.kind == "and":
             return power_mean(values, node.p)
         return 1.0 - power_mean([1.0 - v for v in values], node.p)
     if isinstance(node, ir.Not):
-        return 1.0 - formula_value(node.operand, leaves, lets)
+        return 1.0 - _formula(node.operand, leaves, lets, memo)
     if isinstance(node, ir.Offset):
-        u = formula_value(node.operand, leaves, lets)
+        u = _formula(node.operand, leaves, lets, memo)
         return np.minimum(1.0, (u + max(node.delta, 0.0)) / (1.0 + node.delta))
     if isinstance(node, ir.Emphasis):
-        return formula_value(node.operand, leaves, lets) ** node.k
+        return _formula(node.operand, leaves, lets, memo) ** node.k
     if isinstance(node, ir.Let):
-        value = formula_value(node.body, leaves, lets)
+        value = _formula(node.body, leaves, lets, memo)
         if lets is not None:
             lets[node.name] = value
         return value

@@ -9,7 +9,7 @@ line in a row, and trailing comments of consecutive lines aligned one column apa
 from __future__ import annotations
 
 from . import ast
-from .diagnostics import Diagnostics
+from .diagnostics import Diagnostics, source_lines
 from .parser import parse
 
 _UNICODE = {"and": "∧", "or": "∨", "not": "¬"}
@@ -33,7 +33,7 @@ def format_source(source: str, ascii: bool = False) -> tuple[str | None, Diagnos
         by_line.setdefault(statement.span.line, []).append(statement)
 
     rows: list[tuple[str, str] | None] = []  # (code, comment) per output line; None is a blank line
-    for number, text in enumerate(source.split("\n"), start=1):
+    for number, text in enumerate(source_lines(source), start=1):
         code_part, _, comment = text.partition("#")
         comment = ("#" + comment).rstrip() if _ else ""
         if number in by_line:

@@ -14,10 +14,45 @@ None for a scalar, n for a vector of n elements (vectors and scalars broadcast e
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from typing import Union
 
 NEG_INF = -math.inf
+
+
+class _Shared:
+    """Hashing for composite nodes, computed once per node.
+
+    A let used twice is one object referenced twice, so the IR is a DAG: `let l1 = l0 ∧ ¬l0` twenty times over
+    is 2^20 paths but 60 nodes. The generated dataclass hash would walk every path on every lookup (seconds at
+    20 lets, unbounded after); a node caches its hash in `_hash` on first use, so hashing a DAG costs its size.
+    The cache is dropped on pickling (string hashes differ between processes) and ignored by `==` and repr.
+    """
+
+    __slots__ = ()
+
+    def __hash__(self) -> int:
+        cached = self._hash
+        if cached is None:
+            cached = hash((type(self).__name__,) + tuple(getattr(self, f.name) for f in _fields(type(self))))
+            object.__setattr__(self, "_hash", cached)
+        return cached
+
+    def __reduce__(self):
+        return type(self), tuple(getattr(self, f.name) for f in _fields(type(self)))
+
+
+_FIELDS: dict[type, tuple] = {}
+
+
+def _fields(cls) -> tuple:
+    if cls not in _FIELDS:
+        _FIELDS[cls] = tuple(f for f in fields(cls) if f.init)
+    return _FIELDS[cls]
+
+
+def _cache() -> object:
+    return field(default=None, init=False, repr=False, compare=False)
 
 
 # ---------------------------------------------------------------------------------------------- formulas
@@ -35,41 +70,46 @@ class Const:
 
 
 @dataclass(frozen=True, slots=True)
-class Mean:
+class Mean(_Shared):
     """kind "and": the power mean M_p of the operands; kind "or": 1 − M_p(1 − operands). p ≤ 0 or −inf."""
 
     kind: str
     p: float
     operands: tuple["FormulaIR", ...]
+    _hash: int | None = _cache()
 
 
 @dataclass(frozen=True, slots=True)
-class Not:
+class Not(_Shared):
     operand: "FormulaIR"
+    _hash: int | None = _cache()
 
 
 @dataclass(frozen=True, slots=True)
-class Offset:
+class Offset(_Shared):
     """[φ]_δ = min(1, (u + max(δ, 0)) / (1 + δ)), −1 < δ ≤ 1."""
 
     operand: "FormulaIR"
     delta: float
+    _hash: int | None = _cache()
 
 
 @dataclass(frozen=True, slots=True)
-class Emphasis:
+class Emphasis(_Shared):
     """φ^k = u^k, k > 0."""
 
     operand: "FormulaIR"
     k: float
+    _hash: int | None = _cache()
 
 
 @dataclass(frozen=True, slots=True)
-class Let:
+class Let(_Shared):
     """A named sub-formula; back ends report its value as a node and may compute it once."""
 
     name: str
     body: "FormulaIR"
+    _hash: int | None = _cache()
 
 
 FormulaIR = Union[Leaf, Const, Mean, Not, Offset, Emphasis, Let]
@@ -98,27 +138,30 @@ class SignalElement:
 
 
 @dataclass(frozen=True, slots=True)
-class Unary:
+class Unary(_Shared):
     op: str  # "neg"
     operand: "RealIR"
     size: int | None
+    _hash: int | None = _cache()
 
 
 @dataclass(frozen=True, slots=True)
-class Binary:
+class Binary(_Shared):
     op: str  # "+", "-", "*", "/", "^"
     left: "RealIR"
     right: "RealIR"
     size: int | None
+    _hash: int | None = _cache()
 
 
 @dataclass(frozen=True, slots=True)
-class Call:
+class Call(_Shared):
     """A built-in function (see `fplc.check.FUNCTIONS`); reductions (norm, sum, mean) have size None."""
 
     func: str
     args: tuple["RealIR", ...]
     size: int | None
+    _hash: int | None = _cache()
 
 
 RealIR = Union[Num, Signal, SignalElement, Unary, Binary, Call]
@@ -142,3 +185,9 @@ def walk(node):
             stack.extend((current.right, current.left))
         elif isinstance(current, Call):
             stack.extend(reversed(current.args))
+
+
+# A dataclass that compares by value generates its own (uncached) __hash__ over the inherited one; put the
+# cached one back on every composite node.
+for _cls in (Mean, Not, Offset, Emphasis, Let, Unary, Binary, Call):
+    _cls.__hash__ = _Shared.__hash__  # type: ignore[method-assign]

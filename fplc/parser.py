@@ -15,7 +15,7 @@ from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput
 
 from . import ast
 from .ast import Span
-from .diagnostics import Diagnostics
+from .diagnostics import Diagnostics, source_lines
 
 # Deeper trees than this are refused with a diagnostic: later passes recurse over the tree, and no real spec
 # nests anywhere near this deep.
@@ -73,7 +73,7 @@ def grammar() -> Lark:
 def parse(source: str, diagnostics: Diagnostics) -> ast.Module:
     """Parse a whole file. Syntax errors go to `diagnostics`; the statements that did parse are returned."""
     statements: list[ast.Statement] = []
-    for number, text in enumerate(source.split("\n"), start=1):
+    for number, text in enumerate(source_lines(source), start=1):
         if not text.strip() or text.lstrip().startswith("#"):
             continue
         tree = _parse_line(text, number, diagnostics)
