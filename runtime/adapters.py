@@ -610,8 +610,9 @@ def headless_gl(env_id: str) -> str | None:
 
 
 def signals_of(env_id: str) -> Mapping[str, Signal]:
-    """The signals `env_id`'s adapter provides (makes the env once to read its spaces)."""
-    adapter = make(resolve_id(env_id)[0])
+    """The signals `env_id`'s adapter provides (makes the env once to read its spaces), for any space kind:
+    a spec may be meant for fplc.gym's wrappers (the trainer refuses non-Box envs when it makes them)."""
+    adapter = make(resolve_id(env_id)[0], box_only=False)
     try:
         return dict(adapter.signals)
     finally:

@@ -16,11 +16,27 @@ from rich.console import Console
 app = typer.Typer(
     name="fplc",
     help="Fulfillment Priority Logic: check, evaluate, format, bound, compile and train on .fpl specs.",
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion for bash, zsh, fish and PowerShell
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from .. import __version__
+
+        sys.stdout.write(f"fplc {__version__}\n")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main_options(
+    version: bool = typer.Option(False, "--version", "-V", callback=_print_version, is_eager=True,
+                                 help="Print fplc's version and exit."),
+) -> None:
+    """Fulfillment Priority Logic: check, evaluate, format, bound, compile and train on .fpl specs."""
 
 EXIT_OK, EXIT_ERRORS, EXIT_USAGE = 0, 1, 2
 
