@@ -17,7 +17,7 @@ from pathlib import Path
 from .diagnostics import Diagnostic, SpecError
 from .spec import FulfillmentInfo, SignalInfo, Spec
 
-__all__ = ["load", "loads", "check_text", "read_source", "decode_source", "MAX_SOURCE_BYTES", "Spec", "SpecError", "Diagnostic", "SignalInfo", "FulfillmentInfo"]
+__all__ = ["load", "loads", "load_policy", "check_text", "read_source", "decode_source", "MAX_SOURCE_BYTES", "Spec", "SpecError", "Diagnostic", "SignalInfo", "FulfillmentInfo"]
 __version__ = "0.1.0"
 
 
@@ -129,3 +129,11 @@ def read_source(path: str | Path) -> str:
 def load(path: str | Path) -> Spec:
     """Read and check a `.fpl` file; raises `SpecError` with every diagnostic if it has errors."""
     return loads(read_source(path), name=str(path))
+
+
+def load_policy(run_dir: str | Path):
+    """The deterministic policy of a run directory written by `fplc train`: a callable obs -> action in the env's
+    units (one observation or a batch). Needs the RL extra; see `fplc.runtime.policy`."""
+    from .runtime.policy import load_policy as _load
+
+    return _load(run_dir)
