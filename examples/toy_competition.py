@@ -109,6 +109,14 @@ def run(settings: Settings = Settings()) -> dict[str, np.ndarray]:
     return {name: ascend(utility, settings) for name, (_, utility) in utilities(settings).items()}
 
 
+def _shown(path: Path) -> str:
+    """`path` relative to the working directory when it lies below it (no machine's absolute path in the output)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def plot(paths: dict[str, np.ndarray], settings: Settings, output: Path) -> None:
     import matplotlib
 
@@ -165,7 +173,7 @@ def main(argv: list[str] | None = None) -> None:
     for name, path in paths.items():
         print(f"{name:12s} f0 {path[0, 0]:.3f} -> {path[-1, 0]:.3f}   f1 {path[0, 1]:.3f} -> {path[-1, 1]:.3f}")
     plot(paths, settings, args.output)
-    print(f"wrote {args.output}")
+    print(f"wrote {_shown(args.output)}")
 
 
 if __name__ == "__main__":

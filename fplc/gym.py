@@ -27,7 +27,8 @@ utility of the *discounted fulfillment values* — would not accept. Use it as a
 algorithm you already have; use `fplc train` for the paper's method.
 
 Signals come from the trainer's environment adapters (`fplc.runtime.adapters`): the generic `obs[N]` and
-`action[M]` for every Box env, and the named signals of the adapted envs (`fplc check SPEC --env ID` lists them).
+`action[M]` for every env (Box, Discrete, MultiDiscrete or MultiBinary spaces; a discrete action is its index),
+and the named signals of the adapted envs (`fplc signals ID` lists them).
 Each signal is clipped to the range the spec declares before the fulfillments are computed (the range proof
 assumed it), with the spec's compiled numpy functions. Episode ends are the adapter's (for the lunar lander, a
 lander at rest is truncated rather than terminated).
@@ -39,6 +40,11 @@ env's own reward vector.
 Wrap the env as `gym.make` returns it, *before* wrappers that change observations or actions (normalisation,
 frame stacks, rescaling): the adapter reads the physics of the env it was written for, and the wrapper checks that
 the spaces it sees are that env's.
+
+Vector envs: `make_vec(env_id, spec, num_envs)` (a `VectorFulfillmentWrapper`, or with `scalarize=True` a
+`VectorScalarizedWrapper`) evaluates the spec once per batch; `ScalarizedWrapper` also works inside
+`gymnasium.make_vec(..., wrappers=[...])`. stable-baselines3 needs `ScalarizedWrapper`; `fplc.sb3` logs the
+fulfillments. docs/wrappers.md has all of it, and how wrapper order changes what `Monitor` records.
 
 This module imports gymnasium; `import fplc` does not import it.
 """

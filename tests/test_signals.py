@@ -85,3 +85,12 @@ def test_version_and_completion():
     run = fplc_cli("--version")
     assert run.returncode == 0 and run.stdout == f"fplc {fplc.__version__}\n"
     assert "--install-completion" in fplc_cli("--help").stdout
+
+
+def test_the_wrappers_page_shows_what_fplc_signals_prints():
+    import re
+    from pathlib import Path
+
+    page = Path("docs/wrappers.md").read_text(encoding="utf-8")
+    shown = re.search(r"\$ fplc signals MountainCarContinuous-v0\n(.*?)```", page, re.S).group(1)
+    assert fplc_cli("signals", "MountainCarContinuous-v0").stdout == shown

@@ -182,3 +182,22 @@ def test_sb3_callback_records_fulfillments_and_utility(tmp_path):
                 "episode/utility_of_mean"):
         values = [float(r[key]) for r in rows if r.get(key)]
         assert values and all(0.0 <= v <= 1.0 for v in values), key
+
+
+def test_monitor_records_what_is_inside_it_as_the_wrappers_page_says():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.monitor import Monitor
+
+    outside = Monitor(ScalarizedWrapper(gym.make("Pendulum-v1", max_episode_steps=20), PENDULUM))
+    inside = ScalarizedWrapper(Monitor(gym.make("Pendulum-v1", max_episode_steps=20)), PENDULUM)
+    recorded = []
+    for env in (outside, inside):
+        env.reset(seed=0)
+        utilities, env_rewards = [], []
+        for _ in range(20):
+            _, reward, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+            utilities.append(reward)
+            env_rewards.append(info["env_reward"])
+        recorded.append(info["episode"]["r"])
+    assert recorded[0] == pytest.approx(sum(utilities), abs=1e-5) and recorded[0] == pytest.approx(8.88, abs=0.005)
+    assert recorded[1] == pytest.approx(sum(env_rewards), abs=1e-5) and recorded[1] == pytest.approx(-114.7, abs=0.05)
