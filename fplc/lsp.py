@@ -779,6 +779,29 @@ _OPERATORS = [
 ]
 
 
+_DECLARES = re.compile(r"^\s*(?P<kind>signal|fulfillment|let)\s+(?P<names>[A-Za-z_][A-Za-z0-9_]*(?:\s*\[\s*\d*\s*\]?)?"
+                       r"(?:\s*,\s*[A-Za-z_][A-Za-z0-9_]*(?:\s*\[\s*\d*\s*\]?)?)*)")
+
+
+def _declared_above(analysis: Analysis, line: int) -> dict[str, tuple[str, str]]:
+    """name -> (kind, detail) for the names declared above `line` (scope is "defined before use").
+
+    Read from the text of each line, so a name whose line is still half-typed (`fulfillment f = `) is offered.
+    """
+    out: dict[str, tuple[str, str]] = {}
+    for text in analysis.lines[: max(0, line - 1)]:
+        found = _DECLARES.match(text)
+        if not found:
+            continue
+        for part in found["names"].split(","):
+            name = NAME.match(part.strip())
+            if name and name[0] not in out:
+                size = part.strip()[name.end():].strip()
+                out[name[0]] = (found["kind"], f"{found['kind']} {name[0]}{size}".strip()
+                                if found["kind"] != "signal" else text.split("#")[0].strip())
+    return out
+
+
 async def completion(ls: FplLanguageServer, params: lsp.CompletionParams) -> lsp.CompletionList:
     from .check import CONSTANTS, FUNCTIONS
 
@@ -796,16 +819,14 @@ async def completion(ls: FplLanguageServer, params: lsp.CompletionParams) -> lsp
                                      insert_text_format=lsp.InsertTextFormat.Snippet)
                   for k, snippet, doc in _KEYWORD_SNIPPETS]
         return lsp.CompletionList(is_incomplete=False, items=items)
-    decls = analysis.index()[0]
-    in_scope = [d for d in decls.values() if d.statement.span.line < line]
+    in_scope = _declared_above(analysis, line)
     first = stripped.split()[0] if stripped.split() else ""
     if first == "signal":  # only the range's constants
         items += [lsp.CompletionItem(label=c, kind=lsp.CompletionItemKind.Constant) for c in CONSTANTS]
     elif first == "fulfillment" and "=" in stripped:  # a real expression: signals, constants, functions
-        for decl in in_scope:
-            if decl.kind == "signal":
-                items.append(lsp.CompletionItem(label=decl.name, kind=lsp.CompletionItemKind.Variable,
-                                                detail=analysis.source(decl.statement.span)))
+        for name, (kind, detail) in in_scope.items():
+            if kind == "signal":
+                items.append(lsp.CompletionItem(label=name, kind=lsp.CompletionItemKind.Variable, detail=detail))
         items += [lsp.CompletionItem(label=c, kind=lsp.CompletionItemKind.Constant, detail=f"{value:.6g}")
                   for c, value in CONSTANTS.items()]
         for name, (_, _, usage) in FUNCTIONS.items():
@@ -813,11 +834,9 @@ async def completion(ls: FplLanguageServer, params: lsp.CompletionParams) -> lsp
                                             insert_text=f"{name}($1)",
                                             insert_text_format=lsp.InsertTextFormat.Snippet))
     elif first in ("let", "utility") and "=" in stripped:  # a formula: fulfillments, lets, operators
-        for decl in in_scope:
-            if decl.kind in ("fulfillment", "let"):
-                size = getattr(decl.statement, "size", None)
-                items.append(lsp.CompletionItem(label=decl.name, kind=lsp.CompletionItemKind.Variable,
-                                                detail=f"{decl.kind}" + (f"[{size}]" if size else "")))
+        for name, (kind, detail) in in_scope.items():
+            if kind in ("fulfillment", "let"):
+                items.append(lsp.CompletionItem(label=name, kind=lsp.CompletionItemKind.Variable, detail=detail))
         if prefix.endswith("^"):
             items += [lsp.CompletionItem(label=p, kind=lsp.CompletionItemKind.Value, detail=doc)
                       for p, doc in (("-1", "harmonic"), ("-2", "stricter"), ("-inf", "minimum / maximum"))]

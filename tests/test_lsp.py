@@ -184,3 +184,161 @@ def test_line_cache_across_edits_is_check_text(versions):
         if "\x00" in text:
             continue
         assert analyse(text, "x.fpl", cache).diagnostics == fplc.check_text(text, "x.fpl")[1]
+
+
+# ---------------------------------------------------------------------------------------------- hover
+def hover_text(result: lsp.Hover | None) -> str:
+    assert result is not None
+    return result.contents.value
+
+
+async def test_hover_fulfillment_utility_operator_signal(client: LanguageClient):
+    uri, diagnostics = await open_doc(client, PENDULUM, "pendulum")
+    assert diagnostics == []
+    spec = fplc.loads(PENDULUM)
+    result = spec.bound(0.9)
+    doc = lsp.TextDocumentIdentifier(uri=uri)
+
+    angle = hover_text(await client.text_document_hover_async(lsp.HoverParams(doc, at(PENDULUM, "fulfillment angle",
+                                                                                    offset=13))))
+    lo, hi = spec.fulfillments["angle"].interval
+    assert "1 - abs(theta) / pi" in angle and f"proven interval: [{lo:.6g}, {hi:.6g}]" in angle
+    assert f"`angle` ≥ {round_out(result['angle'].min, 'down')}" in angle
+
+    utility = hover_text(await client.text_document_hover_async(lsp.HoverParams(doc, at(PENDULUM, "utility ="))))
+    assert "if utility ≥ 0.9 then:" in utility
+    for leaf in spec.leaves:
+        assert f"`{leaf}` ≥ {round_out(result[leaf].min, 'down')}" in utility
+
+    operator = hover_text(await client.text_document_hover_async(lsp.HoverParams(doc, at(PENDULUM, "∧^0"))))
+    from fplc.bounds import minimum_fulfillment_bound
+
+    mean = next(s for s in spec.module.statements if isinstance(s, fplc.ast.UtilityDecl)).formula
+    n, p = len(mean.operands), mean.p
+    assert f"p = {p:g}" in operator and "geometric mean" in operator
+    assert f"every operand ≥ {round_out(minimum_fulfillment_bound(p, n, 0.9), 'down')}" in operator
+
+    signal = hover_text(await client.text_document_hover_async(lsp.HoverParams(doc, at(PENDULUM, "signal theta", offset=8))))
+    info = spec.signals["theta"]
+    assert f"declared in [{info.lo:.6g}, {info.hi:.6g}]" in signal
+
+    # The level is a setting: y = 0.5 changes the guarantee.
+    client.workspace_did_change_configuration(lsp.DidChangeConfigurationParams(
+        settings={"fplc": {"guaranteeLevel": 0.5}}))
+    low = hover_text(await client.text_document_hover_async(lsp.HoverParams(doc, at(PENDULUM, "utility ="))))
+    client.workspace_did_change_configuration(lsp.DidChangeConfigurationParams(
+        settings={"fplc": {"guaranteeLevel": 0.9}}))
+    assert "if utility ≥ 0.5 then:" in low
+    assert f"`angle` ≥ {round_out(spec.bound(0.5)['angle'].min, 'down')}" in low
+    nothing = await client.text_document_hover_async(lsp.HoverParams(doc, lsp.Position(0, 0)))  # a comment
+    assert nothing is None
+
+
+async def test_hover_harmonic_operator_and_a_spec_with_errors(client: LanguageClient):
+    text = "fulfillment a, b, c\nutility = ∧^-1(a, b, c)\n"
+    uri, _ = await open_doc(client, text)
+    from fplc.bounds import minimum_fulfillment_bound
+
+    shown = hover_text(await client.text_document_hover_async(lsp.HoverParams(
+        lsp.TextDocumentIdentifier(uri=uri), at(text, "∧^-1"))))
+    assert "harmonic mean" in shown and "(n(y^p − 1) + 1)^(1/p)" in shown
+    assert f"≥ {round_out(minimum_fulfillment_bound(-1.0, 3, 0.9), 'down')}" in shown
+    broken = "fulfillment a, b\nutility = a ∧ b ∧ zz\n"
+    uri, _ = await open_doc(client, broken)
+    shown = hover_text(await client.text_document_hover_async(lsp.HoverParams(
+        lsp.TextDocumentIdentifier(uri=uri), at(broken, "a", 1))))
+    assert "the spec has errors" in shown
+
+
+# ---------------------------------------------------------------------------------------------- completion
+def labels(result) -> dict[str, lsp.CompletionItem]:
+    items = result.items if isinstance(result, lsp.CompletionList) else result
+    return {item.label: item for item in items}
+
+
+async def test_completion_by_context(client: LanguageClient):
+    text = "signal theta in [-pi, pi]\nfulfillment angle = \nlet l = angle\nutility = \n"
+    uri, _ = await open_doc(client, text)
+    doc = lsp.TextDocumentIdentifier(uri=uri)
+    real = labels(await client.text_document_completion_async(lsp.CompletionParams(doc, lsp.Position(1, 20))))
+    assert {"theta", "pi", "e", "ramp", "clip"} <= set(real) and "angle" not in real
+    assert real["ramp"].detail == "ramp(x, lo, hi)" and real["theta"].kind == lsp.CompletionItemKind.Variable
+    formula = labels(await client.text_document_completion_async(lsp.CompletionParams(doc, lsp.Position(3, 10))))
+    assert {"angle", "l", "∧", "∧^-1", "∨", "¬", "not"} <= set(formula) and "theta" not in formula
+    start = labels(await client.text_document_completion_async(lsp.CompletionParams(doc, lsp.Position(4, 0))))
+    assert set(start) == {"signal", "fulfillment", "let", "utility"}
+    # names are in scope only below their definition
+    above = labels(await client.text_document_completion_async(lsp.CompletionParams(doc, lsp.Position(2, 8))))
+    assert "angle" in above and "l" not in above
+
+
+# ---------------------------------------------------------------------------------------------- formatting
+async def test_formatting_is_fplc_fmt(client: LanguageClient):
+    text = "fulfillment a,b   # two\nutility=a&^-1 b\n"
+    uri, _ = await open_doc(client, text)
+    edits = await client.text_document_formatting_async(lsp.DocumentFormattingParams(
+        lsp.TextDocumentIdentifier(uri=uri), lsp.FormattingOptions(tab_size=4, insert_spaces=True)))
+    assert apply(text, edits) == format_source(text)[0]
+    broken = "utility = a ∧\n"
+    uri, _ = await open_doc(client, broken)
+    assert list(await client.text_document_formatting_async(lsp.DocumentFormattingParams(
+        lsp.TextDocumentIdentifier(uri=uri), lsp.FormattingOptions(tab_size=4, insert_spaces=True)))) == []
+
+
+# ---------------------------------------------------------------------------------------------- names
+async def test_definition_references_and_rename(client: LanguageClient):
+    text = PENDULUM
+    uri, _ = await open_doc(client, text, "names")
+    doc = lsp.TextDocumentIdentifier(uri=uri)
+    use = at(text, "angle", text.count("angle", 0, text.index("utility =")))  # `angle` in the utility
+    location = await client.text_document_definition_async(lsp.DefinitionParams(doc, use))
+    declared = at(text, "fulfillment angle", offset=12)
+    assert location.range.start == declared
+    refs = await client.text_document_references_async(lsp.ReferenceParams(
+        text_document=doc, position=use, context=lsp.ReferenceContext(include_declaration=True)))
+    assert declared in [r.range.start for r in refs] and use in [r.range.start for r in refs]
+    uses = await client.text_document_references_async(lsp.ReferenceParams(
+        text_document=doc, position=use, context=lsp.ReferenceContext(include_declaration=False)))
+    assert len(uses) == len(refs) - 1
+    edit = await client.text_document_rename_async(lsp.RenameParams(text_document=doc, position=use, new_name="upright"))
+    renamed = apply(text, edit.changes[uri])
+    spec = fplc.loads(renamed)
+    assert "upright" in spec.leaves and "angle" not in spec.leaves
+    assert spec.evaluate({"upright": 0.9, "actuation": 0.5})["utility"] == pytest.approx(
+        fplc.loads(text).evaluate({"angle": 0.9, "actuation": 0.5})["utility"])
+    for bad in ("not", "pi", "2x", "actuation"):
+        with pytest.raises(Exception, match="reserved|not a name|already defined"):
+            await client.text_document_rename_async(lsp.RenameParams(text_document=doc, position=use, new_name=bad))
+
+
+# ---------------------------------------------------------------------------------------------- code actions
+async def _fix(client: LanguageClient, text: str) -> tuple[str, list[str]]:
+    """Apply the first code action offered for the first diagnostic; (new text, every action title)."""
+    uri, diagnostics = await open_doc(client, text)
+    assert diagnostics
+    actions = await client.text_document_code_action_async(lsp.CodeActionParams(
+        lsp.TextDocumentIdentifier(uri=uri), diagnostics[0].range, lsp.CodeActionContext(diagnostics=diagnostics)))
+    assert actions, text
+    return apply(text, actions[0].edit.changes[uri]), [a.title for a in actions]
+
+
+async def test_code_actions_apply_the_hints(client: LanguageClient):
+    fixed, titles = await _fix(client, "fulfillment angle, b\nutility = angel ∧ b\n")
+    assert titles == ["Change to `angle`"] and fplc.check_text(fixed)[0] is not None
+    fixed, _ = await _fix(client, "signal x in [0, 1]\nfulfillment f = rmp(x, 0, 1)\nutility = f\n")
+    assert "ramp(x, 0, 1)" in fixed and fplc.check_text(fixed)[0] is not None
+    fixed, _ = await _fix(client, "fulfillment a, b\nutility = ~a ∧ b\n")
+    assert fixed == "fulfillment a, b\nutility = ¬a ∧ b\n"
+    fixed, _ = await _fix(client, "signal x in [2, -2]\nfulfillment f = ramp(x, -2, 2)\nutility = f\n")
+    assert fixed.startswith("signal x in [-2, 2]") and fplc.check_text(fixed)[0] is not None
+    fixed, _ = await _fix(client, "signal x in [-2, 2]\nfulfillment f = 1 - x\nutility = f\n")
+    assert "fulfillment f = clip(1 - x, 0, 1)" in fixed and fplc.check_text(fixed)[0] is not None
+    fixed, titles = await _fix(client, "fulfillment a, b, c\nutility = a ∧^0 b ∧^-1 c\n")
+    assert len(titles) == 2 and fplc.check_text(fixed)[0] is not None and "(a ∧^0 b) ∧^-1 c" in fixed
+    fixed, _ = await _fix(client, "signal x in [0, 1]\nfulfillment f = x[0]\nutility = f\n")
+    assert "fulfillment f = x\n" in fixed and fplc.check_text(fixed)[0] is not None
+    # `>=`: the hint explains (no comparisons in FPL) but names no edit, so no action is offered
+    uri, diagnostics = await open_doc(client, "fulfillment a, b\nutility = a >= b\n")
+    assert await client.text_document_code_action_async(lsp.CodeActionParams(
+        lsp.TextDocumentIdentifier(uri=uri), diagnostics[0].range,
+        lsp.CodeActionContext(diagnostics=diagnostics))) in ([], ())
