@@ -25,7 +25,14 @@ PLOTS_DIR = ROOT / "benchmarks" / "results"
 DOC = ROOT / "docs" / "benchmarks.md"
 
 ENV_ORDER = ("Pendulum-v1", "LunarLanderContinuous-v3", "Hopper-v5", "Reacher-v5")
-ALGO_ORDER = ("bpg", "sac", "tqc", "crossq", "ddpg")
+ALGO_ORDER = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "sac", "tqc", "crossq", "ddpg", "sac-ls1k", "tqc-ls1k",
+              "crossq-ls1k", "ddpg-ls1k")
+# The issue "Learners that win": the fplc learners against the baselines at their best (zoo settings or the
+# small-budget variant, whichever is faster per env), and each fplc core against its own --no-fpl arm.
+FPLC_LEARNERS = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq")
+BASELINES = ("sac", "tqc", "crossq", "ddpg", "sac-ls1k", "tqc-ls1k", "crossq-ls1k", "ddpg-ls1k")
+NOFPL_ARM = {"bpg": "bpg-nofpl", "fpl-td3": "fpl-td3-nofpl", "fpl-sac": "fpl-sac-nofpl",
+             "fpl-crossq": "fpl-crossq-nofpl"}
 ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddpg": "DDPG",
               "bpg-nofpl": "BPG --no-fpl", "bpg-afv0": "BPG α_FV=0", "bpg-afv075": "BPG α_FV=0.75",
               "bpg-afv2": "BPG α_FV=2", "bpg-calm": "BPG, benchmarks/specs/reacher_calm.fpl",
@@ -37,10 +44,16 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "bpg-calm-ddpgnets": "BPG, reacher_calm.fpl, DDPG's nets and learning rate",
               "bpg-even-ddpgnets": "BPG, reacher_even.fpl, DDPG's nets and learning rate",
               "bpg-matched": "BPG, reacher_matched.fpl",
-              "bpg-matched-ddpgnets": "BPG, reacher_matched.fpl, DDPG's nets and learning rate"}
+              "bpg-matched-ddpgnets": "BPG, reacher_matched.fpl, DDPG's nets and learning rate",
+              "fpl-td3": "FPL-TD3", "fpl-td3-nofpl": "FPL-TD3 --no-fpl",
+              "fpl-sac": "FPL-SAC", "fpl-sac-nofpl": "FPL-SAC --no-fpl",
+              "fpl-crossq": "FPL-CrossQ", "fpl-crossq-nofpl": "FPL-CrossQ --no-fpl",
+              "sac-ls1k": "SAC, 1k warm-up", "tqc-ls1k": "TQC, 1k warm-up", "crossq-ls1k": "CrossQ, 1k warm-up",
+              "ddpg-ls1k": "DDPG, 1k warm-up"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
                   "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
-                  "bpg-matched", "bpg-matched-ddpgnets")
+                  "bpg-matched", "bpg-matched-ddpgnets", "fpl-td3", "fpl-td3-nofpl", "fpl-sac", "fpl-sac-nofpl",
+                  "fpl-crossq", "fpl-crossq-nofpl")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {
@@ -127,6 +140,51 @@ def ablation_rows(runs: list[dict], env: str) -> list[dict]:
             row[name] = (statistics.fmean(values), statistics.pstdev(values) if len(values) > 1 else 0.0,
                          len(values)) if values else None
         rows.append(row)
+    return rows
+
+
+def goal_rows(runs: list[dict], env: str) -> dict | None:
+    """The issue's goal on one env: the best fplc learner's median steps to the headline threshold against the
+    best baseline variant's (min over medians; a failure-median is +inf). None while either side has no run."""
+    threshold = THRESHOLDS[env][0]
+    ours = [s for s in (summarize(runs, env, a, threshold) for a in FPLC_LEARNERS) if s.n]
+    theirs = [s for s in (summarize(runs, env, a, threshold) for a in BASELINES) if s.n]
+    if not ours or not theirs:
+        return None
+    best_ours = min(ours, key=lambda s: s.median)
+    best_theirs = min(theirs, key=lambda s: s.median)
+    ratio = best_ours.median / best_theirs.median if math.isfinite(best_theirs.median) else float("nan")
+    return {"env": env, "threshold": threshold, "ours": best_ours, "theirs": best_theirs, "ratio": ratio}
+
+
+def utility_at_common_step(run: dict, other: dict) -> tuple[int, float, float] | None:
+    """(step, utility of `run`, utility of `other`) at the last evaluation step both recorded a utility for."""
+    a = {int(e["step"]): e["utility"] for e in run.get("evals", []) if "utility" in e}
+    b = {int(e["step"]): e["utility"] for e in other.get("evals", []) if "utility" in e}
+    common = sorted(set(a) & set(b))
+    if not common:
+        return None
+    step = common[-1]
+    return step, float(a[step]), float(b[step])
+
+
+def nofpl_rows(runs: list[dict], env: str) -> list[dict]:
+    """Per fplc learner: the spec's utility of FPL and of its --no-fpl arm, seed by seed at the last step both
+    evaluated (a stopped-at-threshold run ends early, so final values would compare different budgets)."""
+    rows = []
+    for algo, arm in NOFPL_ARM.items():
+        pairs = []
+        for r in runs:
+            if r["env"] != env or r["algo"] != algo or r.get("status") != "done":
+                continue
+            match = [o for o in runs if o["env"] == env and o["algo"] == arm and o["seed"] == r["seed"]
+                     and o.get("status") == "done"]
+            if match and (found := utility_at_common_step(r, match[0])):
+                pairs.append((r["seed"], *found))
+        if pairs:
+            rows.append({"algo": algo, "pairs": pairs,
+                         "fpl": statistics.fmean(p[2] for p in pairs), "nofpl": statistics.fmean(p[3] for p in pairs),
+                         "wins": sum(p[2] > p[3] for p in pairs)})
     return rows
 
 
@@ -332,6 +390,32 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                              f"| {format_steps(t.median, t.budget)} | {t.successes}/{t.n} "
                              f"| {cell(row['eval/return'], 1)} | {cell(row['eval/utility'], 3)} "
                              f"| {cell(row['fq_fv_abs_error'], 3)} | {cell(row['fq_minus_fv_mean'], 3)} |")
+    goals = [g for g in (goal_rows(runs, env) for env in envs) if g]
+    if goals:
+        lines += ["", "## Goal: the best fplc learner against the best baseline variant", "",
+                  "Per env, the fplc learner (BPG, FPL-TD3, FPL-SAC, FPL-CrossQ) and the baseline variant (zoo "
+                  "settings, or the same with a 1k-step warm-up: `-ls1k`) with the lowest median steps to the "
+                  "headline threshold; the issue's goal is a ratio ≤ 1 on every env and ≤ 0.67 on at least two.",
+                  "", "| env | threshold | best fplc learner | median (success) | best baseline | median (success) "
+                  "| ratio |", "|---|---|---|---|---|---|---|"]
+        for g in goals:
+            o, t = g["ours"], g["theirs"]
+            ratio = "–" if math.isnan(g["ratio"]) else f"{g['ratio']:.2f}"
+            lines.append(f"| {g['env']} | {g['threshold']:g} | {ALGO_LABEL.get(o.algo, o.algo)} "
+                         f"| {format_steps(o.median, o.budget)} ({o.successes}/{o.n}) "
+                         f"| {ALGO_LABEL.get(t.algo, t.algo)} | {format_steps(t.median, t.budget)} "
+                         f"({t.successes}/{t.n}) | {ratio} |")
+    nofpl = [(env, row) for env in envs for row in nofpl_rows(runs, env)]
+    if nofpl:
+        lines += ["", "## Each core with and without FPL: the spec's utility", "",
+                  "The spec's utility of the deterministic policy (the trainer's evaluator) for each fplc core and "
+                  "its `--no-fpl` arm (the env's scalar reward through the same core), seed by seed at the last "
+                  "evaluation step both runs reached.", "",
+                  "| env | core | seeds | utility with FPL | utility --no-fpl | FPL higher on |",
+                  "|---|---|---|---|---|---|"]
+        for env, row in nofpl:
+            lines.append(f"| {env} | {ALGO_LABEL.get(row['algo'], row['algo'])} | {len(row['pairs'])} "
+                         f"| {row['fpl']:.3f} | {row['nofpl']:.3f} | {row['wins']}/{len(row['pairs'])} |")
     lines += components_table(runs, envs)
     unfinished = [r for r in runs if r.get("status") != "done"]
     if unfinished:

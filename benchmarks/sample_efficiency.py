@@ -62,8 +62,23 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # Reacher with a spec whose torque/distance trade-off is the env reward's (see the spec's comments).
     "bpg-matched-ddpgnets": {"spec": "benchmarks/specs/reacher_matched.fpl", **_DDPG_NETS},
     "bpg-matched": {"spec": "benchmarks/specs/reacher_matched.fpl"},
+    # The FPL critic on modern off-policy cores (fplc.runtime.fpl_td3 / fpl_sac / fpl_crossq), each with its own
+    # --no-fpl arm (the env's scalar reward through the same core): what FPL adds on that core.
+    "fpl-td3": {"algo": "fpl-td3"},
+    "fpl-td3-nofpl": {"algo": "fpl-td3", "no_fpl": True},
+    "fpl-sac": {"algo": "fpl-sac"},
+    "fpl-sac-nofpl": {"algo": "fpl-sac", "no_fpl": True},
+    "fpl-crossq": {"algo": "fpl-crossq"},
+    "fpl-crossq-nofpl": {"algo": "fpl-crossq", "no_fpl": True},
 }
-ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS)
+FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
+# The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
+# random warm-up steps on the MuJoCo envs and the lander). Each "-ls1k" variant is the zoo's entry with the fplc
+# learners' warm-up (1,000 random steps) instead, where the zoo's is longer; both are run and the better one per
+# env is the bar (benchmarks/report.py).
+SMALL_BUDGET_WARMUP = 1000
+BASELINE_VARIANTS: dict[str, str] = {f"{algo}-ls1k": algo for algo in ("sac", "tqc", "crossq", "ddpg")}
+ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS) + tuple(BASELINE_VARIANTS)
 # The issue's budgets (env steps per run) when --steps is not given.
 DEFAULT_STEPS = {"Pendulum-v1": 20_000, "LunarLanderContinuous-v3": 60_000, "Hopper-v5": 60_000, "Reacher-v5": 30_000}
 
@@ -353,12 +368,23 @@ def _jsonable(value):
     return value
 
 
+def baseline_params(algo: str, env_id: str) -> dict:
+    """The table's hyperparameters of a baseline or of its small-budget variant (warm-up capped at 1,000 steps;
+    SB3's own default is 100, which the zoo's Pendulum entries keep)."""
+    if algo in BASELINE_VARIANTS:
+        params = dict(HYPERPARAMS[BASELINE_VARIANTS[algo]][env_id])
+        params["learning_starts"] = min(int(params.get("learning_starts", 100)), SMALL_BUDGET_WARMUP)
+        return params
+    return dict(HYPERPARAMS[algo][env_id])
+
+
 def sb3_model(algo: str, env_id: str, seed: int, steps: int):
     """The baseline model with the table's hyperparameters; returns (model, the hyperparameters as recorded)."""
     import gymnasium as gym
     import numpy as np
 
-    params = dict(HYPERPARAMS[algo][env_id])
+    params = baseline_params(algo, env_id)
+    algo = BASELINE_VARIANTS.get(algo, algo)
     recorded = _jsonable(params)
     lr = params.get("learning_rate")
     if isinstance(lr, tuple) and lr[0] == "lin":
@@ -417,59 +443,54 @@ def bpg_spec(env_id: str) -> Path | None:
 
 
 def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[int], None]) -> None:
-    """BPG through the runtime's public trainer, stepped here so that it is evaluated by the shared evaluator.
+    """An fplc learner (BPG or fpl-td3/sac/crossq, per `BPG_VARIANTS`) through the trainer's public hooks.
 
-    The runtime evaluates on its own schedule inside `Trainer.run`; we need an evaluation at exact step counts
-    through the same code as the baselines, so we drive `Trainer.collect` (one env step + its updates) ourselves."""
-    import tempfile
-
+    `Trainer.run(callback=..., callback_every=eval_every)` hands control back at exact step counts, where the
+    shared evaluator scores the learner's deterministic policy by the env's own return, as for the baselines; the
+    trainer writes no run directory (`start(..., write=False)`: this harness keeps its results in the JSON). Each
+    evaluation row also records the spec's utility of the same policy (the trainer's own evaluator), which is what
+    the `--no-fpl` arms are compared on."""
     import numpy as np
     import torch
 
     import fplc
-    from fplc.runtime import train as bpg_train
+    from fplc.runtime import train as fpl_train
 
     variant = dict(BPG_VARIANTS[key.algo])
     spec_path = ROOT / variant.pop("spec") if "spec" in variant else bpg_spec(key.env)
     spec = fplc.load(str(spec_path))
-    out = tempfile.mkdtemp(prefix="fplc-bench-")
     no_fpl = bool(variant.pop("no_fpl", False))
-    options = bpg_train.RunOptions(spec_path=str(spec_path), env_id=key.env, steps=steps, seed=key.seed,
-                                   out=out, eval_every=0, threads=1, no_fpl=no_fpl)
-    config, overrides = bpg_train.load_config(spec_path, key.env)
+    algo = variant.pop("algo", "bpg")
+    options = fpl_train.RunOptions(spec_path=str(spec_path), env_id=key.env, steps=steps, seed=key.seed,
+                                   out="unused", eval_every=0, threads=1, no_fpl=no_fpl, algo=algo,
+                                   checkpoint_every=0, checkpoint_seconds=0)
+    config, sources = fpl_train.resolve_config(spec_path, key.env, algo)
     if variant:
         from dataclasses import replace
 
         config = replace(config, **variant)
-    trainer = bpg_train.start(options, spec, config)
-    recorder.data["config"] = {"spec": str(spec_path.relative_to(ROOT)), "spec_source": spec.source,
-                               "bpg": _jsonable(vars(trainer.config)), "overrides": overrides,
-                               "no_fpl": no_fpl, "variant": BPG_VARIANTS[key.algo]}
-    actor = trainer.agent.actor
+    trainer = fpl_train.start(options, spec, config, write=False)
+    recorder.data["config"] = {"spec": str(spec_path.relative_to(ROOT)), "spec_source": spec.source, "algo": algo,
+                               "bpg": trainer.config.to_dict(), "overrides": sources[0] if sources else None,
+                               "no_fpl": no_fpl, "variant": _jsonable(BPG_VARIANTS[key.algo])}
+    module = trainer.learner.policy()
 
     @torch.no_grad()
     def policy(obs):
-        x = torch.as_tensor(np.asarray(obs), dtype=torch.float32)
-        return actor.to_env(actor(x)).numpy()
+        return module(torch.as_tensor(np.asarray(obs), dtype=torch.float32)).numpy()
 
-    every = recorder.eval_every
+    def hook(t) -> bool:
+        recorder.evaluate(t.step, policy)
+        ev = t.evaluate()  # the spec's utility of the same deterministic policy
+        recorder.data["evals"][-1]["utility"] = round(ev["eval/utility"], 5)
+        progress(t.step)
+        return not recorder.stop
+
     try:
-        while trainer.step < steps:
-            trainer.collect()
-            n = trainer.step
-            if n % every == 0 or n == steps:
-                recorder.evaluate(n, policy)
-            if n % 100 == 0:
-                progress(n)
-            if recorder.stop:
-                break
+        trainer.run(callback=hook, callback_every=recorder.eval_every)
         recorder.data["final"] = bpg_final_metrics(trainer)
     finally:
         trainer.close()
-        import shutil
-
-        # `start` always makes a run directory (config.json, spec.fpl); this harness keeps its results in the JSON.
-        shutil.rmtree(out, ignore_errors=True)
 
 
 def bpg_final_metrics(trainer, samples: int = 10_000) -> dict:
@@ -478,10 +499,10 @@ def bpg_final_metrics(trainer, samples: int = 10_000) -> dict:
     import numpy as np
     import torch
 
-    metrics = dict(trainer.evaluate())
+    metrics = dict(trainer.last_eval or trainer.evaluate())
     buffer = trainer.buffer
     n = min(samples, buffer.ready)
-    if n:
+    if n and getattr(trainer.learner, "algo", None) == "bpg":  # BPG's one critic; the twin-critic cores differ
         batch = buffer.sample(n, np.random.default_rng(12345))  # its own generator: training's stream is untouched
         with torch.no_grad():
             fq = trainer.agent.critic(torch.as_tensor(batch["obs"], dtype=torch.float32),
@@ -508,7 +529,7 @@ def run_one(key: RunKey, steps: int, runs_dir: str, eval_every: int, eval_episod
         config: dict = {}
         trainer = train_bpg
     else:
-        config = _jsonable(HYPERPARAMS[key.algo][key.env])
+        config = _jsonable(baseline_params(key.algo, key.env))
         trainer = train_sb3
     recorder = Recorder(run_path(Path(runs_dir), key), key, steps, eval_every, eval_episodes, config, report,
                         stop_at)

@@ -150,7 +150,7 @@ def resolve_config(spec_path: str | Path, env_id: str, algo: str = DEFAULT_ALGO,
                 values[key] = value
                 origin[key] = f"{path} {name}"
                 used = True
-        if used or path == overrides_file(spec_path):
+        if used:
             sources.append(str(path))
     for key, value in (sets or {}).items():
         values[key] = value
