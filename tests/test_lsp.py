@@ -342,3 +342,120 @@ async def test_code_actions_apply_the_hints(client: LanguageClient):
     assert await client.text_document_code_action_async(lsp.CodeActionParams(
         lsp.TextDocumentIdentifier(uri=uri), diagnostics[0].range,
         lsp.CodeActionContext(diagnostics=diagnostics))) in ([], ())
+
+
+# ---------------------------------------------------------------------------------------------- --env
+ENV_SPEC = ("# env: Pendulum-v1\nsignal theta in [-pi, pi]\nsignal bogus in [0, 1]\n"
+            "fulfillment f = ramp(theta, -pi, pi)\nfulfillment g = bogus\nutility = f ∧ g\n")
+
+
+async def _env_diagnostics(client: LanguageClient, text: str) -> list[lsp.Diagnostic]:
+    """The publish that carries the env check (the checker's publish comes first, the env's when it is done)."""
+    uri, first = await open_doc(client, text)
+    for _ in range(3000):
+        latest = client.published[uri][-1]
+        if any(d.source == "fplc check --env" for d in latest.diagnostics):
+            return list(latest.diagnostics)
+        await asyncio.sleep(0.01)
+    raise AssertionError(f"no env diagnostics for {uri}: {first}")
+
+
+async def test_env_pragma_checks_the_signals(client: LanguageClient):
+    pytest.importorskip("gymnasium")
+    diagnostics = await _env_diagnostics(client, ENV_SPEC)
+    from fplc.runtime.adapters import check_signals
+
+    problems = check_signals(fplc.loads(ENV_SPEC), "Pendulum-v1")
+    assert [d.message for d in diagnostics] == problems and len(problems) == 1
+    assert diagnostics[0].severity == lsp.DiagnosticSeverity.Error
+    assert diagnostics[0].range.start == at(ENV_SPEC, "bogus")  # on the signal's declaration
+    # without a pragma the env is never looked at
+    uri, diagnostics = await open_doc(client, ENV_SPEC.replace("# env: Pendulum-v1", "# no env"))
+    await asyncio.sleep(0.3)
+    assert list(client.published[uri][-1].diagnostics) == [] and diagnostics == []
+
+
+NO_GYM = [sys.executable, "-c", "import sys; sys.modules['gymnasium'] = None; sys.argv = ['fplc', 'lsp']; "
+          "from fplc.cli import main; main()"]
+
+
+@pytest_lsp.fixture(config=ClientServerConfig(server_command=NO_GYM, client_factory=make_client))
+async def client_without_gymnasium(lsp_client: LanguageClient):
+    await _start(lsp_client)
+    yield
+    await lsp_client.shutdown_session()
+
+
+@pytest.mark.asyncio(loop_scope="function")
+async def test_env_pragma_without_gymnasium_is_a_warning(client_without_gymnasium: LanguageClient):
+    diagnostics = await _env_diagnostics(client_without_gymnasium, ENV_SPEC)
+    assert len(diagnostics) == 1 and diagnostics[0].severity == lsp.DiagnosticSeverity.Warning
+    assert "cannot check the signals against Pendulum-v1" in diagnostics[0].message
+    assert "pip install 'fplc[rl]'" in diagnostics[0].message
+    assert diagnostics[0].range.start == at(ENV_SPEC, "Pendulum-v1")
+    hover = await client_without_gymnasium.text_document_hover_async(lsp.HoverParams(
+        lsp.TextDocumentIdentifier(uri=next(iter(client_without_gymnasium.published))), at(ENV_SPEC, "signal theta",
+                                                                                          offset=8)))
+    assert "declared in" in hover.contents.value  # still serving
+
+
+# ---------------------------------------------------------------------------------------------- never dies
+_LINES = PENDULUM.split("\n")
+
+
+@st.composite
+def edits(draw):
+    """A document text as someone typing (or something else) might leave it."""
+    kind = draw(st.sampled_from(["bytes", "half", "fragments", "text"]))
+    if kind == "bytes":
+        return draw(st.binary(max_size=300)).decode("utf-8", errors="replace")
+    if kind == "half":  # the spec cut at a random point, then a random tail
+        cut = draw(st.integers(0, len(PENDULUM)))
+        return PENDULUM[:cut] + draw(st.text(max_size=20))
+    if kind == "fragments":
+        return "\n".join(draw(st.lists(st.sampled_from(_FRAGMENTS + _LINES), max_size=12)))
+    return draw(st.text(max_size=200))
+
+
+SPECIAL = {
+    "deep parentheses": "fulfillment a\nutility = " + "(" * 10_000 + "a" + ")" * 10_000,
+    "deep negation": "fulfillment a\nutility = " + "¬" * 10_000 + "a",
+    "deep real": "signal x in [0, 1]\nfulfillment f = " + "-" * 10_000 + "x\nutility = f",
+    "1 MB of parentheses": "utility = " + "(" * 1_000_000,
+    "1 MB of junk": "".join("ab ∧^-1()[],=+*#"[i * 7 % 16] for i in range(1_000_000)),
+    "NUL": "fulfillment a\x00\nutility = a",
+    "CR line ends": "fulfillment a, b\r\nutility = a ∧ zz\r\n",
+    "astral": "fulfillment a\nutility = a ∧ 𝔞\n",
+}
+
+
+@pytest.fixture(scope="module")
+def hammered(client):
+    return {"uri": None, "version": 1}
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+@given(text=edits())
+@example(text=SPECIAL["deep parentheses"])
+@example(text=SPECIAL["deep negation"])
+@example(text=SPECIAL["deep real"])
+@example(text=SPECIAL["1 MB of parentheses"])
+@example(text=SPECIAL["1 MB of junk"])
+@example(text=SPECIAL["NUL"])
+@example(text=SPECIAL["CR line ends"])
+@example(text=SPECIAL["astral"])
+async def test_random_edits_get_diagnostics_never_a_crash(client: LanguageClient, hammered, text):
+    """Each edit is answered with diagnostics (possibly none) for its version, and the server keeps serving."""
+    if hammered["uri"] is None:
+        hammered["uri"], _ = await open_doc(client, PENDULUM, "hammered")
+    hammered["version"] += 1
+    uri, version = hammered["uri"], hammered["version"]
+    diagnostics = await change(client, uri, version, text)
+    assert all(d.code != "FPL000" for d in diagnostics), [d.message for d in diagnostics]  # no internal error
+    assert all(d.range.start.line <= max(1, text.count("\n") + text.count("\r") + 1) for d in diagnostics)
+    doc = lsp.TextDocumentIdentifier(uri=uri)
+    await client.text_document_hover_async(lsp.HoverParams(doc, lsp.Position(1, 3)))
+    await client.text_document_completion_async(lsp.CompletionParams(doc, lsp.Position(1, 3)))
+    await client.text_document_formatting_async(lsp.DocumentFormattingParams(
+        doc, lsp.FormattingOptions(tab_size=4, insert_spaces=True)))
+    assert client.error is None
