@@ -26,7 +26,8 @@ The generic `obs[N]` and `action[M]` are there as for every env, and the MO vers
     mo-mountaincarcontinuous-v0             time, fuel                 −1 per step, −‖a‖²
     mo-lunar-lander-continuous-v3           outcome, shaping, main_fuel, side_fuel
 
-(mo-reacher-* has discrete actions, so the trainer, which needs Box spaces, does not take it.)
+(mo-reacher-* has discrete actions: the trainer, which needs Box spaces, does not take it; fplc.gym's wrappers
+do once it is registered, e.g. `register_mo("mo-reacher-v5")` for its `reward[K]`.)
 
 The env's scalar reward (what evaluation reports as the return, and what `--no-fpl` optimises) is the reward of the
 original Gymnasium env where the env's info has its parts (`reward_*` keys, the MuJoCo envs), else the sum of the

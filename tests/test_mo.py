@@ -91,3 +91,26 @@ def test_train_and_check_find_the_mo_adapter_through_the_entry_point(tmp_path):
     (run,) = tmp_path.iterdir()
     rows = (run / "metrics.csv").read_text().splitlines()
     assert rows[0].count("episode/fulfillment/") == 3 and any(r.startswith("eval,200,") for r in rows)
+
+
+def test_a_discrete_mo_env_works_in_the_wrappers_once_registered():
+    import gymnasium as gym
+
+    from fplc.gym import ScalarizedWrapper
+
+    adapter = mo.register_mo("mo-reacher-v5")  # Discrete(9) actions: not for the trainer, fine for the wrappers
+    try:
+        spec = fplc.loads("signal reward[4] in [-2, 2]\nsignal action[1] in [0, 8]\n"
+                          "fulfillment near = ramp(reward[0], -2, 2)\nfulfillment low = 1 - action[0] / 8\n"
+                          "utility = near ∧ low\n")
+        env = ScalarizedWrapper(gym.make("mo-reacher-v5"), spec)
+        env.reset(seed=0)
+        _, reward, _, _, info = env.step(4)
+        assert info["fulfillments"]["low"] == 0.5
+        assert info["fulfillments"]["near"] == pytest.approx((info["env_vector_reward"][0] + 2) / 4, rel=1e-6)
+        assert 0.0 <= reward <= 1.0
+    finally:
+        from fplc.runtime import adapters
+
+        adapters._REGISTRY.pop("mo-reacher-v5", None)
+        assert adapter is not None

@@ -275,3 +275,23 @@ def test_headless_rendering_picks_a_backend_or_explains(monkeypatch):
     import os
 
     assert os.environ["MUJOCO_GL"] == "osmesa"
+
+
+def test_headless_mujoco_renders_without_mujoco_gl():
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    code = ("import os\nfrom fplc.runtime import adapters\n"
+            "try:\n    a = adapters.make('InvertedPendulum-v5', render_mode='rgb_array')\n"
+            "except adapters.AdapterError as e:\n    print('NONE', e); raise SystemExit(0)\n"
+            "a.reset(seed=0); frame = a.render(); a.close()\n"
+            "print(os.environ['MUJOCO_GL'], frame.shape)\n")
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    if run.stdout.startswith("NONE"):
+        assert "hint:" in run.stdout  # no backend on this machine: the error says what to install
+    else:
+        backend, shape = run.stdout.split(" ", 1)
+        assert backend in adapters.HEADLESS_BACKENDS and shape.strip() == "(480, 480, 3)"
