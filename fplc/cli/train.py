@@ -49,7 +49,7 @@ def eval_line(p) -> str:
     ev = p.last_eval
     fulfillment = {k.rsplit("/", 1)[-1]: v for k, v in ev.items() if k.startswith("eval/fulfillment/")}
     return (f"eval {p.last_eval_step:>{len(str(p.total))}}/{p.total}  return {ev['eval/return']:.1f}  "
-            f"utility {ev['eval/utility']:.3f}  fulfillment: {_fulfillment_text(fulfillment)}")
+            f"utility {ev['eval/utility']:.3f}  {_fulfillment_text(fulfillment)}")
 
 
 class _Bar:
@@ -81,7 +81,9 @@ class _Bar:
     def __call__(self, p) -> None:
         if p.last_eval is not None and p.last_eval is not self.seen:
             self.seen = p.last_eval
-            self.progress.console.print(eval_line(p), markup=False, highlight=False)
+            # Folded, never cut: a spec with many objectives wraps onto a second line rather than losing them.
+            self.progress.console.print(eval_line(p), markup=False, highlight=False, overflow="fold",
+                                        soft_wrap=False)
         self.progress.update(self.task, completed=p.step, rate=p.steps_per_s, steps=f"{p.step}/{p.total}",
                              eta=_duration(eta(p)), utility="–" if p.utility is None else f"{p.utility:.3f}")
 
