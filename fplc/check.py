@@ -66,6 +66,11 @@ _SYMBOL = {"and": "∧", "or": "∨"}
 # below Python's default recursion limit in each of them (tests/test_limits.py runs every pass at the limit).
 MAX_FORMULA_DEPTH = 200
 
+# Vector sizes: checking and compiling cost time and memory per element (a fulfillment element is a leaf with a
+# name; a signal's size enters interval arithmetic), so an absurd size is an error rather than an allocation.
+MAX_VECTOR_SIZE = 100_000  # elements of one signal or fulfillment vector
+MAX_LEAVES = 10_000  # fulfillment elements in one spec (the columns of F)
+
 # Ranges are finite because the range proof needs them to be; an unbounded observation gets the range it takes.
 _FINITE_RANGE_HINT = ("signal ranges are finite: declare the range the values take in practice, e.g. `in [-10, 10]`; "
                       "the trainer clips each signal to its declared range, so the range proof stays true")
@@ -182,10 +187,20 @@ class _Checker:
         self.declared[name] = _Declared(kind, span)
         return True
 
-    def size_ok(self, size: int | None, span: Span) -> bool:
+    def size_ok(self, size: int | None, span: Span, leaves: bool = False) -> bool:
         if size is not None and size < 1:
             self.d.error("FPL028", span, f"a vector needs at least one element, found size {size}",
                          hint="write `name[n]` with n ≥ 1, or drop `[…]` for a scalar")
+            return False
+        if size is not None and size > MAX_VECTOR_SIZE:
+            self.d.error("FPL028", span, f"a vector has at most {MAX_VECTOR_SIZE} elements, found size "
+                         + (f"{size}" if size < 10**15 else "of 16 digits or more"),
+                         hint="split the vector, or reduce the signal before it reaches the spec")
+            return False
+        if leaves and len(self.leaves) + (size or 1) > MAX_LEAVES:
+            self.d.error("FPL028", span, f"a spec has at most {MAX_LEAVES} fulfillments (counting every element of "
+                         f"a vector); this one brings it to {len(self.leaves) + (size or 1)}",
+                         hint="compose fewer, larger fulfillments")
             return False
         return True
 
@@ -222,7 +237,7 @@ class _Checker:
 
     def fulfillment(self, decl: ast.FulfillmentDecl) -> None:
         fresh = self.declare(decl.name, "fulfillment", decl.name_span)
-        sized = self.size_ok(decl.size, decl.name_span)
+        sized = self.size_ok(decl.size, decl.name_span, leaves=True)
         definition = None
         interval = Interval(0.0, 1.0)
         if decl.definition is not None:
@@ -330,6 +345,10 @@ class _Checker:
     # ------------------------------------------------------------------ real expressions
     def real(self, expr: ast.RealExpr, constant_only: bool = False) -> _Typed | None:
         if isinstance(expr, ast.Number):
+            if math.isinf(expr.value) and not constant_only:
+                self.d.error("FPL004", expr.span, f"the number {expr.text} is too large: it does not fit a 64-bit float",
+                             hint="write a smaller number, or rescale the expression")
+                return None
             return _Typed(ir.Num(expr.value), None, ranges.point(expr.value))
         if isinstance(expr, ast.Name):
             if expr.id in CONSTANTS and expr.id not in self.declared:
@@ -416,7 +435,12 @@ class _Checker:
 
     def domain(self, compute, span: Span, what: str = "") -> Interval | None:
         try:
-            return compute()
+            # Every intermediate value must be finite: signal ranges are, so an infinite end is an overflow.
+            return ranges.finite(compute())
+        except ranges.Overflow as issue:
+            self.d.error("FPL041", span, str(issue).capitalize(), label="overflows float64",
+                         hint="rescale the expression or tighten the signal ranges")
+            return None
         except DomainIssue as issue:
             self.d.error("FPL041", span, f"{what}{issue}" if what else str(issue).capitalize(),
                          label="undefined for some signal values",
@@ -454,12 +478,17 @@ class _Checker:
                 self.d.error("FPL022", expr.span, f"`{func}` reduces a vector, but its argument is a scalar",
                              hint="drop the call, or pass a vector signal")
                 return None
-            if func == "norm":
-                interval = ranges.norm(arg.interval, arg.size)
+            if func == "norm":  # computed as sqrt(sum(v ** 2)): the squares and their sum must not overflow
+                square = lambda: ranges.total(ranges.power(arg.interval, ranges.point(2.0)), arg.size)  # noqa: E731
+                if self.domain(square, expr.span) is None:
+                    return None
+                interval = self.domain(lambda: ranges.norm(arg.interval, arg.size), expr.span)
             elif func == "sum":
-                interval = ranges.total(arg.interval, arg.size)
+                interval = self.domain(lambda: ranges.total(arg.interval, arg.size), expr.span)
             else:
                 interval = arg.interval
+            if interval is None:
+                return None
             # min/max with a single vector argument keep their name: one argument means "reduce".
             return _Typed(ir.Call(func, (arg.node,), None), None, interval)
         size = self.broadcast(args, list(expr.args), expr.span)

@@ -21,6 +21,7 @@ CODES: dict[str, str] = {
     "FPL001": "syntax error",
     "FPL002": "file cannot be read as text",
     "FPL003": "nesting too deep",
+    "FPL004": "number too large",
     "FPL010": "name defined twice",
     "FPL011": "unknown name",
     "FPL012": "name used before its definition",

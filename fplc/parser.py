@@ -8,6 +8,8 @@ errors on the others, and error recovery needs no guesswork.
 from __future__ import annotations
 
 import math
+import sys
+import unicodedata
 from functools import lru_cache
 
 from lark import Lark, Token, Tree
@@ -146,7 +148,7 @@ def _report_syntax_error(error: UnexpectedInput, text: str, number: int, diagnos
             Span(number, column, number, min(column + width, end + 1)),
             message,
             label=_expected(error.accepts or error.expected),
-            hint=_token_hint(token, text) or _statement_hint(text),
+            hint=_token_hint(token, text, column) or _statement_hint(text),
         )
         return
     diagnostics.error("FPL001", Span(number, 1, number, end), "syntax error")  # pragma: no cover
@@ -172,13 +174,23 @@ def _character_hint(char: str) -> str:
         return "negation is spelled `¬`, `!` or `not`"
     if char in "'\"":
         return "FPL has no strings"
+    if char.isdigit() or unicodedata.category(char) == "Nd":  # ASCII digits are tokens, so this is another script's
+        return (f"numbers are written with the ASCII digits 0-9; this is {unicodedata.name(char, 'a digit')} "
+                "(U+%04X)" % ord(char))
     if char == "\x00" or not char.isprintable():
         return "the file contains a control or binary character; is this really an .fpl text file?"
     return ""
 
 
-def _token_hint(token: Token, text: str) -> str:
+def _token_hint(token: Token, text: str, column: int = 0) -> str:
     value = str(token)
+    after_digit = 1 < column <= len(text) + 1 and text[column - 2] in "0123456789"
+    if token.type in ("NAME", "OFFSET") and after_digit and value.startswith("_"):
+        digits = text[:column - 1]
+        digits = digits[len(digits.rstrip("0123456789.")):]
+        return f"numbers have no digit separators: write `{digits}{value[1:].strip()}`, not `{digits}{value}`"
+    if token.type == "NAME" and after_digit and value[:1] in "eE" and text[:column - 1].rstrip("0123456789")[-1:] == "[":
+        return "a vector size or an index is a whole number written in digits, e.g. `x[3]` (not `x[1e3]`)"
     if value == "^":
         return "a power mean's parameter follows its operator directly: `a ∧^-1 b`; emphasis is `φ^k` with k > 0"
     if token.type == "NAME" and value in ("and", "or", "not"):
@@ -225,11 +237,24 @@ def _meta_span(node: Tree, number: int) -> Span:
     return Span(number, meta.column, number, meta.end_column)
 
 
+def _compact(text: str) -> str:
+    return text.replace(" ", "").replace("\t", "")
+
+
 def _number(text: str) -> float:
-    cleaned = text.replace(" ", "").replace("\t", "")
+    cleaned = _compact(text)
     if cleaned.lstrip("+-") == "inf":
         return -math.inf if cleaned.startswith("-") else math.inf
     return float(cleaned)
+
+
+# Sizes and indices longer than this are not converted (Python refuses int() of 4300+ digits, and no vector is
+# that long): they read as this value, which the checker reports as a size or index out of range.
+_LONGEST_INTEGER = 15
+
+
+def _integer(text: str) -> int:
+    return int(text) if len(text) <= _LONGEST_INTEGER else 10**_LONGEST_INTEGER
 
 
 # ---------------------------------------------------------------------------------------------- tree -> AST
@@ -239,6 +264,17 @@ class _Builder:
     def __init__(self, number: int, diagnostics: Diagnostics):
         self.number = number
         self.diagnostics = diagnostics
+
+    def finite(self, text: str, span: Span) -> float:
+        """The value of a number token; one that overflows float64 (`1e400`) is an error, not infinity. The
+        spelled-out `inf` of a power mean's parameter (`∧^-inf`) is the one infinite number."""
+        value = _number(text)
+        if math.isinf(value) and _compact(text).lstrip("+-") != "inf":
+            self.diagnostics.error(
+                "FPL004", span, f"the number {_compact(text)} is too large: it does not fit a 64-bit float",
+                label=f"at most about {sys.float_info.max:.4g}",
+                hint="write a smaller number; for a power mean's minimum or maximum write `∧^-inf` or `∨^-inf`")
+        return value
 
     def span(self, item) -> Span:
         if isinstance(item, Token):
@@ -289,7 +325,7 @@ class _Builder:
         if size is None:
             return None
         (token,) = size.children
-        return int(token)
+        return _integer(str(token))
 
     # real expressions
     def real(self, tree) -> ast.RealExpr:
@@ -298,13 +334,15 @@ class _Builder:
         kind, children, span = tree.data, tree.children, self.span(tree)
         if kind == "number":
             (token,) = children
+            # An overflowing number here (`1e999`) is the checker's to report: as a signal range bound it is an
+            # unbounded range (FPL031, with advice), elsewhere FPL004.
             return ast.Number(float(token), str(token), span)
         if kind == "name":
             (token,) = children
             return ast.Name(str(token), span)
         if kind == "index":
             name, index = children
-            return ast.Index(str(name), int(index), span, self.span(index))
+            return ast.Index(str(name), _integer(str(index)), span, self.span(index))
         if kind == "call":
             name, *args = children
             args = tuple(self.real(a) for a in args if a is not None)
@@ -328,20 +366,22 @@ class _Builder:
             return ast.Ref(str(token), span)
         if kind == "element":
             name, index = children
-            return ast.Element(str(name), int(index), span, self.span(index))
+            return ast.Element(str(name), _integer(str(index)), span, self.span(index))
         if kind == "constant":
             (token,) = children
-            return ast.Constant(float(token), str(token), span)
+            return ast.Constant(self.finite(str(token), span), str(token), span)
         if kind == "negate":
             _, operand = children
             return ast.Not(self.formula(operand), span)
         if kind == "emphasize":
             operand, k = children
-            return ast.Emphasis(self.formula(operand), _number(str(k)), str(k).replace(" ", ""), span, self.span(k))
+            return ast.Emphasis(self.formula(operand), self.finite(str(k), self.span(k)), _compact(str(k)), span,
+                                self.span(k))
         if kind == "offset":
             operand, delta = children
             text = str(delta)[1:].replace(" ", "")
-            return ast.Offset(self.formula(operand), float(text), text, span, self.span(delta))
+            text = _compact(text)
+            return ast.Offset(self.formula(operand), self.finite(text, self.span(delta)), text, span, self.span(delta))
         if kind in ("and_call", "or_call"):
             op, *operands = children
             p, p_text = self.param(op)
@@ -376,8 +416,8 @@ class _Builder:
         _, param = op.children
         if param is None:
             return 0.0, ""
-        text = str(param).replace(" ", "").replace("\t", "")
-        return _number(text), text
+        text = _compact(str(param))
+        return self.finite(text, self.span(param)), text
 
     def mixed_chain(self, kind, operands, ops, params) -> None:
         symbol = "∧" if kind == "and_chain" else "∨"

@@ -38,11 +38,26 @@ class Interval:
 def _fmt(value: float) -> str:
     if math.isinf(value):
         return "-inf" if value < 0 else "inf"
-    return f"{value:.6g}"
+    return f"{value + 0.0:.6g}"  # + 0.0: -0.0 prints as 0 (an interval [-1, -0] reads as a typo)
 
 
 class DomainIssue(Exception):
     """An operation is undefined for some values in its argument intervals."""
+
+
+class Overflow(DomainIssue):
+    """A value overflows float64 for some values in the argument intervals (its interval reaches ±inf).
+
+    Signal ranges are finite, so an infinite end is always an overflow, and an overflowed value poisons what is
+    computed from it (0 · inf is NaN, (x - lo) / inf is 0): `check` refuses it rather than prove a wrong range.
+    """
+
+
+def finite(x: Interval, what: str = "this expression") -> Interval:
+    """`x`, or `Overflow` if an end is infinite or NaN."""
+    if not (math.isfinite(x.lo) and math.isfinite(x.hi)):
+        raise Overflow(f"{what} overflows for some signal values: its range reaches {x}")
+    return x
 
 
 def point(value: float) -> Interval:
@@ -187,19 +202,22 @@ def clip(x: Interval, lo: Interval, hi: Interval) -> Interval:
 
 
 def ramp(x: Interval, lo: Interval, hi: Interval) -> Interval:
+    """(x - lo) / (hi - lo) clipped to [0, 1]. lo and hi may depend on signals: then lo ≠ hi (lo < hi, or lo > hi
+    for a falling ramp) must hold for every signal value, or the ramp divides 0 by 0 somewhere."""
     a, b = lo.constant, hi.constant
-    if a is not None and b is not None:
-        if a == b:
-            raise DomainIssue("ramp needs lo ≠ hi (the ramp would divide by zero)")
-        t = div(sub(x, point(a)), point(b - a))
-        return clip(t, point(0.0), point(1.0))
-    return Interval(0.0, 1.0)
+    if a is not None and b is not None and a == b:
+        raise DomainIssue("ramp needs lo ≠ hi (the ramp would divide by zero)")
+    width = finite(sub(hi, lo), "the ramp's width hi - lo")
+    if width.lo <= 0 <= width.hi:
+        raise DomainIssue(f"ramp needs lo < hi for every signal value, but hi - lo may be zero (its range is {width})")
+    t = div(finite(sub(x, lo), "the ramp's x - lo"), width)
+    return clip(t, point(0.0), point(1.0))
 
 
 def bump(x: Interval, center: Interval, width: Interval) -> Interval:
     if width.lo <= 0 <= width.hi:
         raise DomainIssue(f"bump needs a non-zero width (its range is {width})")
-    distance = absolute(div(sub(x, center), width))
+    distance = absolute(finite(div(finite(sub(x, center), "the bump's x - center"), width), "the bump's (x - center) / width"))
     return Interval(_safe_exp(-(distance.hi**2)) if not math.isinf(distance.hi) else 0.0, math.exp(-(distance.lo**2)))
 
 
