@@ -120,10 +120,17 @@ def test_checkpoints_do_not_wait_for_evaluations(tmp_path):
     assert saved[:3] == [250, 500, 750] and saved[-1] == 1000  # Pendulum snapshots mid-episode: on the step
 
 
-@pytest.mark.parametrize("crash_at", [130, 263, 399])
-def test_a_crash_loses_at_most_the_last_checkpoint_interval(tmp_path, crash_at):
-    straight = new_run(tmp_path / "straight", steps=450, checkpoint_every=100)
-    straight.run()
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    trainer = new_run(tmp_path_factory.mktemp("straight"), steps=450, checkpoint_every=100)
+    trainer.run()
+    return trainer
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(crash_at=st.integers(101, 449))
+def test_a_crash_loses_at_most_the_last_checkpoint_interval(straight, tmp_path_factory, crash_at):
+    tmp_path = tmp_path_factory.mktemp("crash")
 
     class Crash(Exception):
         pass
