@@ -459,3 +459,14 @@ async def test_random_edits_get_diagnostics_never_a_crash(client: LanguageClient
     await client.text_document_formatting_async(lsp.DocumentFormattingParams(
         doc, lsp.FormattingOptions(tab_size=4, insert_spaces=True)))
     assert client.error is None
+
+
+def test_without_pygls_the_command_says_what_to_install():
+    import subprocess
+
+    code = ("import sys; sys.modules['pygls'] = None; sys.argv = ['fplc', 'lsp']; "
+            "from fplc.cli import main; main()")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "NO_COLOR": "1"})
+    assert run.returncode == 2
+    assert "pip install 'fplc[lsp]'" in run.stderr
