@@ -1,0 +1,292 @@
+"""Many seeds in one process: K independent BPG runs whose updates are one batched computation.
+
+Why: with one thread a BPG update is mostly the fixed cost of ≈200 small tensor operations (docs/performance.md);
+stacking K seeds' networks along a leading seed axis pays that cost once for all K, and turns every matrix product
+into a batched one (`torch.baddbmm`) that keeps the core busy.
+
+What stays per seed — everything but the arithmetic's layout: each seed is an ordinary `Trainer` (its own env,
+eval env, replay buffer, numpy and env random streams, run directory, metrics.csv, checkpoint and lock), and an
+ordinary `bpg.Learner` (its own initial weights from `torch.manual_seed(seed)`, noise generator and u_last). The
+`StackedBPG` below owns the stacked weights, and each seed's learner's parameters are *views* of its slice, so
+acting, evaluation and export read the current weights with no copy. A checkpoint holds the seed's own unstacked
+learner state in the single-seed format: any seed of a batch resumes, rolls out and plots like any run.
+
+The update is the single-seed `bpg.update` written for a seed axis: per seed the same losses (RMS over that
+seed's batch), the same gradient-norm clip (that seed's total norm) and Adam (torch's fused kernel over each
+seed's slices, with that seed's step count). The only difference is the order in which the batched matrix
+kernels sum, so a seed's weights agree with the single-seed update's to float32 rounding, not bit for bit
+(tests/test_batched.py states the tolerance).
+
+One visible difference in the logs: `Trainer.collect` writes an episode's `train` row before the batched update
+of that step has run (it needs every seed's batch), so the loss columns of a `train` row are those of the
+update before the episode's last one. The algorithm — weights, actions, evaluations — is unaffected.
+
+A batch on disk is a folder holding `batch.json` (the seeds and their run directories) and one ordinary run
+directory per seed: `fplc train --resume FOLDER` resumes them together, `fplc train --resume FOLDER/<run>` one.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+from torch.optim.adam import adam
+
+from fplc.files import atomic_write
+
+from . import bpg
+from .learner import Learner
+from .train import Progress, RunOptions, Trainer, TrainError, resume, run_name, start, validate_options
+
+BATCH_FILE = "batch.json"
+BATCH_FORMAT = 1
+NETWORKS = ("actor_params", "critic_params", "actor_target_params", "critic_target_params")
+
+
+# ---------------------------------------------------------------------------------------------- seeds
+def parse_seeds(text: str) -> list[int]:
+    """`"0-7"`, `"0,3,5"`, `"0-3,8"` -> the seeds in the order given. ValueError (with the reason) for an empty
+    list, a repeated or negative seed, or anything that is not integers and ranges."""
+    items = [item.strip() for item in text.split(",")]
+    if not text.strip() or any(not item for item in items):
+        raise ValueError(f"--seeds {text!r}: give seeds as 0-7 or 0,3,5 (no empty items)")
+    seeds: list[int] = []
+    for item in items:
+        if item.startswith("-"):
+            raise ValueError(f"--seeds {text!r}: seeds are ≥ 0 ({item!r} is negative)")
+        match = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", item)
+        if not match:
+            raise ValueError(f"--seeds {text!r}: {item!r} is neither a seed nor a range like 0-7")
+        first, last = int(match[1]), int(match[2] if match[2] is not None else match[1])
+        if last < first:
+            raise ValueError(f"--seeds {text!r}: the range {item!r} is empty (write it low-high)")
+        seeds.extend(range(first, last + 1))
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise ValueError(f"--seeds {text!r}: seed {', '.join(map(str, repeated))} is given twice")
+    if max(seeds) >= 2**32:
+        raise ValueError(f"--seeds {text!r}: seeds must lie in [0, 2^32)")
+    return seeds
+
+
+# ---------------------------------------------------------------------------------------------- the stacked learner
+def stacked_mlp(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """`bpg.mlp_forward` for K seeds: params [W0, b0, W1, b1, ...] with W (K, out, in), b (K, out); x (K, B, in)."""
+    layers = len(params) // 2
+    for i in range(layers):
+        x = torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i].transpose(1, 2))
+        if i < layers - 1:
+            x = F.relu(x)
+    return x
+
+
+def per_seed_rms(error: torch.Tensor) -> torch.Tensor:
+    """`bpg.rms_per_objective` per seed: error (K, B, n) -> (K,)."""
+    return error.square().mean(dim=1).clamp_min(1e-30).sqrt().mean(dim=-1)
+
+
+def clip_per_seed(grads: list[torch.Tensor], max_norm: float) -> None:
+    """`bpg.step`'s clip for each seed separately: that seed's total 2-norm over all its parameters."""
+    k = grads[0].shape[0]
+    norms = torch.stack([torch.linalg.vector_norm(g.reshape(k, -1), dim=1) for g in grads])
+    coef = (max_norm / (torch.linalg.vector_norm(norms, dim=0) + 1e-6)).clamp(max=1.0)
+    for g in grads:
+        g.mul_(coef.view(k, *([1] * (g.dim() - 1))))
+
+
+class StackedBPG:
+    """The networks, targets and Adam states of K `bpg.Learner`s stacked along a leading seed axis, and their
+    update as one computation. The learners keep their parameters as views of their slice."""
+
+    def __init__(self, learners: list[bpg.Learner]):
+        if not learners:
+            raise ValueError("a batch needs at least one learner")
+        first = learners[0]
+        shape = (first.problem.obs_dim, first.problem.act_dim, first.problem.n_objectives)
+        for other in learners[1:]:
+            if other.config != first.config or \
+                    (other.problem.obs_dim, other.problem.act_dim, other.problem.n_objectives) != shape:
+                raise ValueError("the seeds of a batch must share the hyperparameters, the env and the spec")
+        self.learners = learners
+        self.k = len(learners)
+        self.config = first.config
+        self.utility = first.problem.utility
+        self.sigmoid = self.config.critic_head == "sigmoid"
+        with torch.no_grad():
+            self.nets = {name: [torch.stack([getattr(l.agent, name)[i].detach() for l in learners]).contiguous()
+                                for i in range(len(getattr(first.agent, name)))] for name in NETWORKS}
+        for name in ("actor_params", "critic_params"):
+            for tensor in self.nets[name]:
+                tensor.requires_grad_(True)
+        for k, learner in enumerate(learners):
+            for name in NETWORKS:
+                for param, stacked in zip(getattr(learner.agent, name), self.nets[name]):
+                    param.data = stacked.detach()[k]
+        # Adam's state per optimiser: stacked moments and one step count per (seed, parameter), as a single-seed
+        # fused Adam keeps it; loaded from each learner's own optimiser (a fresh or a resumed one).
+        self.moments = {}
+        for opt_name, net in (("actor_opt", "actor_params"), ("critic_opt", "critic_params")):
+            shapes = self.nets[net]
+            self.moments[opt_name] = ([torch.zeros_like(p, requires_grad=False) for p in shapes],
+                                      [torch.zeros_like(p, requires_grad=False) for p in shapes],
+                                      [[torch.tensor(0.0) for _ in shapes] for _ in range(self.k)])
+        for k, learner in enumerate(learners):
+            self._load_optimisers(k, learner)
+        self.queued: dict[int, list[dict]] = {}
+
+    # ------------------------------------------------------------------ one update for all seeds
+    def critic(self, params, obs, action):
+        out = stacked_mlp(params, torch.cat([obs, action], dim=-1))
+        return torch.sigmoid(out) if self.sigmoid else out
+
+    def actor(self, params, obs):
+        return torch.tanh(stacked_mlp(params, obs))
+
+    def update(self, batches: dict[int, dict[str, torch.Tensor]]) -> dict[int, dict]:
+        """One `bpg.update` for each seed in `batches` (seed index -> its replay batch), as one computation.
+        Seeds without a batch this step compute on a stand-in batch and are left exactly as they were."""
+        config, nets, k = self.config, self.nets, self.k
+        active = sorted(batches)
+        stand_in = batches[active[0]]
+        batch = {name: torch.stack([batches.get(i, stand_in)[name] for i in range(k)]) for name in stand_in}
+        critic_p, actor_p = nets["critic_params"], nets["actor_params"]
+
+        with torch.no_grad():
+            next_action = self.actor(nets["actor_target_params"], batch["next_obs"])
+            next_fq = self.critic(nets["critic_target_params"], batch["next_obs"], next_action)
+            target = (1.0 - config.gamma) * batch["reward"] + config.gamma * (1.0 - batch["terminated"]) * next_fq
+        fq = self.critic(critic_p, batch["obs"], batch["action"])
+        loss_td, loss_fv = per_seed_rms(target - fq), per_seed_rms(batch["fv"] - fq)
+        loss_c = loss_td + config.alpha_fv * loss_fv
+        self._step("critic_opt", critic_p, loss_c, config.critic_lr, active)
+
+        fq_pi = self.critic(critic_p, batch["obs"], self.actor(actor_p, batch["obs"]))
+        u = self.utility(fq_pi.reshape(-1, fq_pi.shape[-1])).reshape(k, -1)
+        loss_a = -u.mean(dim=1)
+        self._step("actor_opt", actor_p, loss_a, config.actor_lr, active)
+
+        with torch.no_grad():
+            for target_name, source_name in (("actor_target_params", "actor_params"),
+                                             ("critic_target_params", "critic_params")):
+                targets, sources = nets[target_name], nets[source_name]
+                if len(active) < k:
+                    targets = [t[i] for t in targets for i in active]
+                    sources = [s.detach()[i] for s in sources for i in active]
+                torch._foreach_lerp_(targets, [s.detach() for s in sources], 1.0 - config.polyak)
+            scalars = torch.stack([loss_td, loss_fv, loss_c, fq.mean(dim=(1, 2)), loss_a, -loss_a], dim=1)
+            table = torch.cat([scalars, fq_pi.mean(dim=1)], dim=1).tolist()
+        names = ("loss/td", "loss/fv", "loss/critic", "fq/mean", "loss/actor", "utility")
+        out = {}
+        for i in active:
+            row = table[i]
+            out[i] = {**dict(zip(names, row[:6])), "fq_pi": row[6:]}
+            self.learners[i].u_last = out[i]["utility"]
+        return out
+
+    def _step(self, opt_name: str, params: list[torch.Tensor], loss: torch.Tensor, lr: float,
+              active: list[int]) -> None:
+        """`bpg.step` per seed: gradients of each seed's loss, that seed's clip, Adam over that seed's slices."""
+        # contiguous: the weight gradient of a transposed operand comes back transposed, and the fused Adam
+        # kernel walks its tensors' memory in order
+        grads = [g.contiguous() for g in torch.autograd.grad(loss.sum(), params)]
+        clip_per_seed(grads, self.config.max_grad_norm)
+        exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
+        adam([p.detach()[i] for i in active for p in params], [g[i] for i in active for g in grads],
+             [m[i] for i in active for m in exp_avgs], [v[i] for i in active for v in exp_avg_sqs], [],
+             [s for i in active for s in steps[i]], fused=True, amsgrad=False, beta1=0.9, beta2=0.999, lr=lr,
+             weight_decay=0.0, eps=1e-8, maximize=False)
+
+    # ------------------------------------------------------------------ queued updates (driven by Trainer.collect)
+    def queue(self, index: int, batch: dict) -> None:
+        self.queued.setdefault(index, []).append(batch)
+
+    def flush(self) -> dict[int, dict]:
+        """Run the queued updates (`updates_per_step` rounds, in order); the latest metrics of each seed."""
+        latest: dict[int, dict] = {}
+        round_ = 0
+        while True:
+            batches = {i: queue[round_] for i, queue in self.queued.items() if len(queue) > round_}
+            if not batches:
+                break
+            latest.update(self.update(batches))
+            round_ += 1
+        self.queued = {}
+        return latest
+
+    # ------------------------------------------------------------------ one seed's state, single-seed format
+    def state_dict(self, index: int) -> dict:
+        """Seed `index`'s learner state exactly as `bpg.Learner.state_dict` writes it (unstacked copies)."""
+        learner = self.learners[index]
+        state = learner.state_dict()
+        state["networks"] = {name: tensor.clone() for name, tensor in state["networks"].items()}
+        for opt_name in ("actor_opt", "critic_opt"):
+            exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
+            seed_steps = steps[index]
+            state[opt_name] = {
+                "state": {} if float(seed_steps[0]) == 0 else {
+                    i: {"step": seed_steps[i].clone(), "exp_avg": exp_avgs[i][index].clone(),
+                        "exp_avg_sq": exp_avg_sqs[i][index].clone()} for i in range(len(seed_steps))},
+                "param_groups": state[opt_name]["param_groups"]}
+        return state
+
+    def load_state_dict(self, index: int, state: dict) -> None:
+        learner = self.learners[index]
+        learner.load_state_dict(state)  # the weights go into this seed's slice (its parameters are views)
+        self._load_optimisers(index, learner)
+
+    def _load_optimisers(self, index: int, learner: bpg.Learner) -> None:
+        for opt_name in ("actor_opt", "critic_opt"):
+            exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
+            saved = getattr(learner.agent, opt_name).state_dict()["state"]
+            for i in range(len(exp_avgs)):
+                entry = saved.get(i)
+                exp_avgs[i][index] = 0.0 if entry is None else entry["exp_avg"]
+                exp_avg_sqs[i][index] = 0.0 if entry is None else entry["exp_avg_sq"]
+                steps[index][i] = torch.tensor(0.0 if entry is None else float(entry["step"]))
+
+
+class SeedLearner(Learner):
+    """One seed of a batch behind the learner interface, for its `Trainer`: acting is that seed's own
+    `bpg.Learner` (whose weights are views of the stack), `update` queues the batch for the stacked update, and
+    the state is that seed's, in the single-seed format."""
+
+    algo = "bpg"
+
+    def __init__(self, stack: StackedBPG, index: int):
+        self.stack, self.index = stack, index
+        self.inner = stack.learners[index]
+        self.config = self.inner.config
+        self.latest: dict = {}
+
+    @property
+    def agent(self):
+        return self.inner.agent
+
+    def explore(self, obs):
+        return self.inner.explore(obs)
+
+    def act(self, obs):
+        return self.inner.act(obs)
+
+    def update(self, batch: dict) -> dict:
+        self.stack.queue(self.index, batch)
+        return self.latest  # the previous update's metrics; the batch loop sets this step's after the update
+
+    def policy(self):
+        return self.inner.policy()
+
+    def parameters(self):
+        return self.inner.parameters()
+
+    def state_dict(self) -> dict:
+        return self.stack.state_dict(self.index)
+
+    def load_state_dict(self, state: dict) -> None:
+        self.stack.load_state_dict(self.index, state)
