@@ -115,7 +115,9 @@ def _formula(node: ast.Formula, symbols: dict[str, str]) -> tuple[str, int]:
     if isinstance(node, ast.Offset):
         return f"[{formula(node.operand, symbols)}]_{node.delta_text}", _ATOM
     if isinstance(node, ast.Emphasis):
-        return f"{_wrap(node.operand, symbols, _EMPH)}^{node.k_text}", _EMPH
+        # The grammar's emphasis is `atom ^ k^k…`: an emphasised emphasis keeps its parentheses, (a^2)^3 = a⁶
+        # while a^2^3 = a⁸.
+        return f"{_wrap(node.operand, symbols, _ATOM)}^{node.k_text}", _EMPH
     if isinstance(node, ast.Not):
         return f"{symbols['not']}{_wrap(node.operand, symbols, _NEG)}", _NEG
     if isinstance(node, ast.PowerMean):

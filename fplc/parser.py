@@ -374,9 +374,19 @@ class _Builder:
             _, operand = children
             return ast.Not(self.formula(operand), span)
         if kind == "emphasize":
-            operand, k = children
-            return ast.Emphasis(self.formula(operand), self.finite(str(k), self.span(k)), _compact(str(k)), span,
-                                self.span(k))
+            operand, exponent = children
+            powers = [_compact(str(t)) for t in exponent.children]
+            k_span = self.span(exponent)
+            values = [self.finite(t, k_span) for t in powers]
+            k = values[-1]
+            for base in reversed(values[:-1]):  # right to left: a^2^3 = a^(2^3)
+                try:
+                    k = base**k
+                except (OverflowError, ZeroDivisionError):
+                    k = math.inf  # the checker reports k = inf as not finite (FPL103)
+                if isinstance(k, complex):  # a negative base to a fractional power: no real k
+                    k = math.nan
+            return ast.Emphasis(self.formula(operand), k, "^".join(powers), span, k_span)
         if kind == "offset":
             operand, delta = children
             text = str(delta)[1:].replace(" ", "")

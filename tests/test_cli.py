@@ -91,3 +91,21 @@ def test_check_imports_no_heavy_framework():
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.stdout.strip().splitlines()[-1] == "[]", run.stdout + run.stderr
+
+
+def test_eval_refuses_repeated_names_and_ignored_signals():
+    run = fplc("eval", PENDULUM, "angle=0.9", "angle=0.5", "actuation=1")
+    assert run.returncode == 2 and "angle is given twice" in run.stderr
+    # angle is computed from theta: giving both would silently ignore theta
+    run = fplc("eval", PENDULUM, "angle=0.9", "theta=0", "torque=0")
+    assert run.returncode == 2 and "theta would be ignored: angle is given directly" in run.stderr
+    assert fplc("eval", PENDULUM, "angle=0.9", "torque=0").returncode == 0
+
+
+def test_bound_refuses_repeated_levels_and_prints_every_digit_of_a_bad_one():
+    run = fplc("bound", PENDULUM, "--y", "0.5", "--y", "0.9")
+    assert run.returncode == 2 and "--y is given 2 times" in run.stderr
+    run = fplc("bound", PENDULUM, "--y", "1.0000001")
+    assert run.returncode == 2 and "found 1.0000001" in run.stderr
+    run = fplc("bound", PENDULUM, "--y", "0.9999999")
+    assert run.returncode == 0 and run.stdout.startswith("if utility ≥ 0.9999999 then:")

@@ -236,3 +236,39 @@ def test_small_p_does_not_cancel():
     expected = 1.0 - math.exp(math.log1p(math.expm1(p * math.log1p(-eps)) / 2) / p)
     assert float(spec.evaluate({"f": 1e-12})["utility"]) == pytest.approx(expected, rel=1e-6)
     assert expected == pytest.approx(eps / 2, rel=1e-3)
+
+
+def test_chained_emphasis_is_right_associative_like_the_real_power():
+    # a^2^3 = a^(2^3) = a⁸ in a formula, as x^2^3 = x⁸ in a real expression; (a^2)^3 = a⁶ keeps its parentheses.
+    from fplc.fmt import format_source
+
+    chained = fplc.loads("fulfillment a\nutility = a^2^3")
+    grouped = fplc.loads("fulfillment a\nutility = (a^2)^3")
+    real = fplc.loads("signal x in [0, 1]\nfulfillment a = x^2^3\nutility = a")
+    assert float(chained.evaluate({"a": 0.5})["utility"]) == 0.5**8
+    assert float(grouped.evaluate({"a": 0.5})["utility"]) == 0.5**6
+    assert float(real.evaluate(signals={"x": 0.5})["utility"]) == 0.5**8
+    assert format_source("fulfillment a\nutility = (a^2)^3")[0] == "fulfillment a\nutility = (a^2)^3\n"
+    assert format_source("fulfillment a\nutility = a ^ 2 ^ 3")[0] == "fulfillment a\nutility = a^2^3\n"
+    with pytest.raises(fplc.SpecError) as caught:
+        fplc.loads("fulfillment a\nutility = a^2^1e400")
+    assert caught.value.errors[0].code == "FPL004"
+
+
+def test_intervals_never_print_negative_zero():
+    with pytest.raises(fplc.SpecError) as caught:
+        fplc.loads("signal x in [0, 1]\nfulfillment a = -x\nutility = a")
+    assert "[-1, 0]" in caught.value.errors[0].message and "-0]" not in str(caught.value)
+
+
+@pytest.mark.parametrize("value", [None, 5, b"fulfillment a\nutility = a", ["fulfillment a"]])
+def test_loads_of_something_other_than_text_is_a_plain_type_error(value):
+    with pytest.raises(TypeError, match=r"fplc.loads takes the spec's text as a str, not (NoneType|int|bytes|list)"):
+        fplc.loads(value)
+
+
+def test_decode_source_reads_bytes_as_files_are_read():
+    assert fplc.loads(fplc.decode_source(b"\xef\xbb\xbffulfillment a\r\nutility = a\r\n")).leaves == ("a",)
+    with pytest.raises(fplc.SpecError) as caught:
+        fplc.decode_source(b"fulfillment a\n\xff")
+    assert caught.value.errors[0].code == "FPL002" and caught.value.errors[0].span.line == 2

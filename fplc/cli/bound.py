@@ -24,7 +24,7 @@ _WIDTH = 100
 @app.command("bound")
 def bound(
     spec_path: Path = typer.Argument(..., metavar="SPEC", help="The .fpl file."),
-    y: Optional[float] = typer.Option(None, "--y", metavar="LEVEL", help="Utility level in (0, 1]."),
+    levels: Optional[List[float]] = typer.Option(None, "--y", metavar="LEVEL", help="Utility level in (0, 1]."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON at full precision."),
     explain: bool = typer.Option(False, "--explain", help="Show the input that attains each bound."),
     needs: List[str] = typer.Option(
@@ -35,10 +35,14 @@ def bound(
     """Guarantees of `utility ≥ y`: the least and greatest value every fulfillment can have."""
     from ..bounds import analyse, need
 
+    if levels and len(levels) > 1:  # the last would silently win
+        raise usage_error(f"--y is given {len(levels)} times ({', '.join(repr(v) for v in levels)}); give one level")
+    y = levels[0] if levels else None
     if y is None and not needs:
         raise usage_error("give a utility level with --y LEVEL (e.g. --y 0.9), or ask --need NAME=VALUE")
     if y is not None and not (0.0 < y <= 1.0):  # also rejects NaN
-        raise usage_error(f"--y must lie in (0, 1], found {y:g}")
+        # repr: every digit that matters (1.0000001 with :g would read "found 1", which is allowed)
+        raise usage_error(f"--y must lie in (0, 1], found {y!r}")
     spec = load_spec(spec_path, show_warnings=False)
     questions = [q for text in needs or [] for q in _parse_need(spec, text)]
 
@@ -87,6 +91,12 @@ def _parse_need(spec, text: str) -> list[tuple[str, str, float]]:
 
 
 # ---------------------------------------------------------------------------------------------- text
+def _exact(value: float) -> str:
+    """Short when that is exact (0.9), every digit otherwise (0.9999999 must not print as 1)."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
+
+
 def _fmt(value: float, direction: str) -> str:
     from ..bounds import _round_out
 
@@ -119,7 +129,7 @@ def _wrap(items: list[str], indent: str = "  ") -> list[str]:
 
 
 def _describe(spec, result, explain: bool) -> list[str]:
-    level = f"{result.y:g}"
+    level = _exact(result.y)
     if not result.feasible:
         return [
             f"no input reaches utility ≥ {level}: the utility is at most {result.max_utility:.4g} "
@@ -177,7 +187,7 @@ def _explain(spec, result) -> list[str]:
 
 
 def _describe_need(answer) -> str:
-    goal = f"{answer.leaf} {answer.relation} {answer.value:g}"
+    goal = f"{answer.leaf} {answer.relation} {_exact(answer.value)}"
     if answer.y is None:
         if answer.bound_at_y is None:
             return f"{goal}: no utility level guarantees it"

@@ -16,11 +16,15 @@ from . import EXIT_OK, app, load_spec, usage_error
 def parse_assignments(spec, assignments: list[str]) -> tuple[dict, dict]:
     """NAME=VALUE pairs -> (fulfillments, signals). Vectors are comma-separated. Raises a usage error."""
     fulfillments, signals = {}, {}
+    given: dict[str, str] = {}
     for item in assignments:
         name, eq, text = item.partition("=")
         name = name.strip()
         if not eq or not name:
             raise usage_error(f"expected NAME=VALUE, found {item!r} (e.g. angle=0.9 or speed=0.1,0.2,0.3)")
+        if name in given:  # the last one would silently win
+            raise usage_error(f"{name} is given twice ({name}={given[name]} and {item}); give each name once")
+        given[name] = text
         try:
             values = [float(v) for v in text.split(",")]
         except ValueError:
@@ -45,17 +49,27 @@ def parse_assignments(spec, assignments: list[str]) -> tuple[dict, dict]:
         if kind == "signal" and any(not info.lo <= v <= info.hi for v in values):
             sys.stderr.write(f"warning: {name}={text} is outside its declared range [{info.lo:g}, {info.hi:g}]\n")
         target[name] = values[0] if size is None else values
-    missing = []
+    from .. import ir
+
+    missing, read = [], set()
     for name, info in spec.fulfillments.items():
         if name in fulfillments:
             continue
         if info.definition is None:
             missing.append(name)
             continue
-        from .. import ir
-
         needed = {n.name for n in ir.walk(info.definition) if isinstance(n, (ir.Signal, ir.SignalElement))}
+        read |= needed
         missing.extend(sorted(s for s in needed if s not in signals and s not in missing))
+    ignored = [s for s in signals if s not in read]
+    if ignored:  # every fulfillment computed from it was given directly: the signal would change nothing
+        overridden = [f for f, info in spec.fulfillments.items() if f in fulfillments and info.definition is not None
+                      and any(n.name in ignored for n in ir.walk(info.definition)
+                              if isinstance(n, (ir.Signal, ir.SignalElement)))]
+        raise usage_error(f"{', '.join(ignored)} would be ignored: "
+                          + (f"{', '.join(overridden)} {'is' if len(overridden) == 1 else 'are'} given directly. "
+                             if overridden else "no fulfillment is computed from it. ")
+                          + "Give a computed fulfillment or the signals it is computed from, not both")
     if missing:
         raise usage_error("missing values for " + ", ".join(missing) + " (give NAME=VALUE for each)")
     return fulfillments, signals
