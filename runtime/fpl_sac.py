@@ -15,12 +15,13 @@ utility takes the place of the scalar Q:
     maximise  E_{a~π}[ u(min(FQ_1, FQ_2)(s, a)) − (1 − γ) α log π(a|s) ]           (actor)
 
 So α keeps SAC's meaning — reward per nat — but measured in fulfillment per step: an entropy of H nats held
-forever adds α·H to each FQ (the discounted average of α·H per step), i.e. α·H on the same [0, 1] scale as a
-fulfillment and, a power mean being homogeneous, as the utility. α = 0.1 with H ≈ 1 nat is worth a tenth of
-full fulfillment; SAC's usual α ≈ 0.05–0.2 against per-step rewards of magnitude ~1–10 is, relatively, 1–10×
-weaker. Hence the initial α of 0.1 (`alpha_init`, SAC's 1.0 would let entropy dominate a [0, 1] utility for
-the thousands of steps that log α's Adam needs to come down). With `--no-fpl` the same equations hold for the
-env's scalar reward (FQ = (1 − γ)Q is just a scaled Q).
+forever adds α·H to each (soft) FQ, the discounted average of α·H per step, so α·H is on the same [0, 1] scale
+as a fulfillment and hence as the utility, a mean of fulfillments. α = 0.1 with H ≈ 1 nat is worth a tenth of
+full fulfillment. In SAC on an env whose rewards span R per step, α weighs α/R of that span; here R = 1, so the
+same α weighs entropy R times more: SB3's initial α = 1 against Pendulum's rewards (a span of ~16 per step) is
+~0.06 of the span. Hence `alpha_init` = 0.1: SAC's 1.0 would let entropy dominate a [0, 1] utility for the
+thousands of steps that log α's Adam needs to bring it down. With `--no-fpl` the same equations hold for the
+env's scalar reward (FQ = (1 − γ)Q is just a scaled Q), and α is in reward units as in SAC.
 
 The sigmoid head and the soft target. FQ_i ∈ (0, 1), but the entropy term can push the target outside [0, 1]
 (−log π of a narrow density is negative, of a wide one positive; FQ′ near 1 plus a bonus exceeds 1). A sigmoid
@@ -28,8 +29,8 @@ chasing an unreachable target saturates and its gradient vanishes, so with the s
 clipped into [0, 1] (`soft_td_target`, clip=True): the learned value is the soft fulfillment, kept a
 fulfillment. With the linear head (`--no-fpl`, or `critic_head = "linear"`) it is not clipped. L_FV regresses
 the critic towards the observed *hard* fulfillment FV_obs (the buffer does not record log π of the acting
-policy), so with α_FV > 0 the critic is pulled between the soft and the hard value; the gap is (1 − γ)·α·H-ish
-per step of entropy and shrinks as α is tuned down.
+policy), so with α_FV > 0 the critic is pulled between the soft and the hard value; they differ by about
+γ·α·H (the discounted entropy bonus of the steps after this one), which shrinks as α is tuned down.
 
 Departures from the paper besides the FPL parts: the per-objective minimum of the twins (the paper's min is over
 one scalar); log α is optimised with the loss −log α·(log π + H̄) (SB3's and softlearning's form; the paper

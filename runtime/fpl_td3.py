@@ -14,11 +14,16 @@ with BPG's FPL parts (see `fplc.runtime.bpg`) in place of TD3's scalar critic an
   (`rms_per_objective`), L_FV against the observed fulfillment FV_obs of the batch; summed over the twins, so
   each twin gets exactly BPG's single-critic gradient. (Paper: MSE, no L_FV.) Metrics report the twins' mean.
 * Delayed policy updates: every `policy_delay` (2) critic updates, one actor step maximising the batch mean of
-  u(FQ_1(s, π(s))) — the first twin, as in the paper — then the polyak update of all targets (τ = 0.005).
+  u(FQ_1(s, π(s))) — the first twin, as in the paper — then the polyak update of all targets (τ, below).
 * Exploration: a = clip(π(s) + N(0, σ²), −1, 1) in the normalised action box, σ = 0.1 (paper).
 
-Departures from the paper besides the FPL parts: hidden layers (256, 256) for both networks (the paper's
-(400, 300); its later public code uses 256-256), batch 256 (paper: 100); uniform-random warm-up for
+Departures from the paper besides the FPL parts: target step τ = 0.05 instead of 0.005. With the paper's τ the FQ
+critic hardly moved from the sigmoid's initial 0.5 (fq/mean 0.50 → 0.53 over 5k updates) and Pendulum-v1 stayed
+at return −1176 after 6k steps (seed 0); τ = 0.02 gave −445, τ = 0.05 gave −207 (fpl-sac, whose targets move at
+τ = 0.005 every step rather than every 2nd, reached −182). BPG's own targets move at 0.01 per step (0.1 on
+Pendulum); 0.05 every 2nd step is between the two. One seed on one env: check it per env (`[train.fpl-td3]`).
+Hidden layers (256, 256) for both networks (the paper's (400, 300); its later public code uses 256-256), batch
+256 (paper: 100); uniform-random warm-up for
 `learning_starts` = 1000 steps is the loop's (paper: 10k on MuJoCo, 1k in the first version); optional
 gradient-norm clipping (`max_grad_norm`, off by default as in the paper; BPG clips at 1).
 CleanRL's `td3_continuous_action.py` was checked for the standard details (noise on [-1, 1]-scaled actions,
@@ -50,7 +55,7 @@ class Config(LoopConfig):
     batch_size: int = 256  # transitions per gradient step (paper: 100; CleanRL/SB3: 256)
     actor_lr: float = 1e-3  # Adam learning rate of the actor (paper: 1e-3)
     critic_lr: float = 1e-3  # Adam learning rate of both twins (paper: 1e-3)
-    tau: float = 0.005  # polyak step of the targets, at each delayed update (paper: 0.005)
+    tau: float = 0.05  # polyak step of the targets, at each delayed update (paper: 0.005; see the docstring)
     actor_hidden: tuple[int, ...] = (256, 256)  # actor hidden layers (ReLU)
     critic_hidden: tuple[int, ...] = (256, 256)  # hidden layers of each twin (ReLU)
     critic_head: str = "sigmoid"  # "sigmoid": FQ ∈ (0, 1) by construction; "linear" (forced with --no-fpl)
