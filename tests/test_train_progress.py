@@ -94,3 +94,17 @@ def test_wandb_without_the_package_is_a_usage_error(tmp_path, monkeypatch):
 
     result = CliRunner().invoke(app, ["train", str(SPEC), "--env", "Pendulum-v1", "--wandb", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "pip install wandb" in result.output
+
+
+def test_error_messages_keep_their_brackets(tmp_path):
+    # rich reads `[train]` as a style tag unless the message is escaped
+    from typer.testing import CliRunner
+
+    from fplc.cli import app
+
+    spec = tmp_path / "p.fpl"
+    spec.write_text(SPEC.read_text())
+    (tmp_path / "p.train.toml").write_text('[train]\nbatch_size = "fast"\n')
+    result = CliRunner().invoke(app, ["train", str(spec), "--env", "Pendulum-v1", "--out", str(tmp_path / "o")])
+    assert result.exit_code == 1
+    assert "p.train.toml [train]: batch_size must be an integer, got 'fast'" in result.output

@@ -44,9 +44,17 @@ out = Console(highlight=False, soft_wrap=True, markup=False)
 err = Console(stderr=True, highlight=False, soft_wrap=True, markup=False)
 
 
+def print_error(message: str) -> None:
+    """`error: message` on stderr; the message is escaped, so `[train]` or `fplc[rl]` in it is printed as written
+    (rich would take bracketed words for style tags and drop them)."""
+    from rich.markup import escape
+
+    err.print(f"[bold red]error[/]: {escape(str(message))}", markup=True)
+
+
 def usage_error(message: str) -> "typer.Exit":
     """Print a usage error and return the Exit to raise (exit code 2)."""
-    err.print(f"[bold red]error[/]: {message}", markup=True)
+    print_error(message)
     return typer.Exit(EXIT_USAGE)
 
 
@@ -121,6 +129,8 @@ def main() -> None:
     except Exception as error:  # a bug in fplc, not in the user's input: say so plainly
         if os.environ.get("FPLC_DEBUG"):
             raise
-        err.print(f"[bold red]internal error[/]: {type(error).__name__}: {error}", markup=True)
+        from rich.markup import escape
+
+        err.print(f"[bold red]internal error[/]: {escape(f'{type(error).__name__}: {error}')}", markup=True)
         err.print("This is a bug in fplc; rerun with FPLC_DEBUG=1 for the traceback and please report it.")
         sys.exit(EXIT_ERRORS)

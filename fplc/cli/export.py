@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from . import EXIT_ERRORS, EXIT_OK, app, err, out, usage_error
+from . import EXIT_ERRORS, EXIT_OK, app, err, print_error, out, usage_error
 
 
 @app.command()
@@ -35,7 +35,7 @@ def export(
     try:
         path = policy.export(run, fmt, output, force=force)
     except (training.TrainError, adapters.AdapterError) as error:
-        err.print(f"[bold red]error[/]: {error}", markup=True)
+        print_error(f"{error}")
         raise typer.Exit(EXIT_ERRORS) from None
     stem = path.with_suffix("")
     out.print(f"wrote {path} ({fmt}), {stem}.fpl and {stem}.card.json")

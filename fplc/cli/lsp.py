@@ -24,9 +24,7 @@ def lsp(
         import lsprotocol  # noqa: F401
         import pygls  # noqa: F401
     except ImportError as error:
-        from rich.markup import escape  # usage_error prints rich markup: `[lsp]` would read as a tag
-
-        raise usage_error(escape(f"fplc lsp needs pygls and lsprotocol: pip install 'fplc[lsp]' ({error})")) from None
+        raise usage_error(f"fplc lsp needs pygls and lsprotocol: pip install 'fplc[lsp]' ({error})") from None
     from ..lsp import serve
 
     serve(tcp=tcp, host=host)

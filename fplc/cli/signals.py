@@ -15,7 +15,7 @@ from typing import Optional
 
 import typer
 
-from . import EXIT_ERRORS, EXIT_OK, app, err, usage_error
+from . import EXIT_ERRORS, EXIT_OK, app, err, print_error, usage_error
 
 
 def _adapters():
@@ -36,7 +36,7 @@ def _observe(env_id: str, steps: int, seed: int):
     try:
         return env_id, adapters.observe_signals(env_id, steps=steps, seed=seed)
     except adapters.AdapterError as error:
-        err.print(f"[bold red]error[/]: {error}", markup=True)
+        print_error(f"{error}")
         raise typer.Exit(EXIT_ERRORS) from None
 
 
@@ -175,7 +175,7 @@ def init(
     import fplc
 
     if output is not None and output.exists() and not force:
-        err.print(f"[bold red]error[/]: {output} exists; pass --force to overwrite it", markup=True)
+        print_error(f"{output} exists; pass --force to overwrite it")
         raise typer.Exit(EXIT_ERRORS)
     if output is not None and output.is_dir():
         raise usage_error(f"{output} is a directory; pass a file name")
@@ -189,6 +189,6 @@ def init(
     try:
         atomic_write(output, text)
     except OSError as error:
-        err.print(f"[bold red]error[/]: cannot write {output}: {error.strerror or error}", markup=True)
+        print_error(f"cannot write {output}: {error.strerror or error}")
         raise typer.Exit(EXIT_ERRORS) from None
     err.print(f"wrote {output}; check it with: fplc check {output} --env {env_id}")

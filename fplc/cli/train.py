@@ -13,7 +13,7 @@ from typing import List, Optional
 
 import typer
 
-from . import EXIT_ERRORS, EXIT_OK, app, err, load_spec, out, usage_error
+from . import EXIT_ERRORS, EXIT_OK, app, err, print_error, load_spec, out, usage_error
 
 
 
@@ -213,7 +213,7 @@ def train(
     except adapters.AdapterError as error:
         raise usage_error(str(error)) from None
     except training.TrainError as error:
-        err.print(f"[bold red]error[/]: {error}", markup=True)
+        print_error(f"{error}")
         raise typer.Exit(EXIT_ERRORS) from None
 
     previous = training.install_interrupt(trainer)
@@ -226,8 +226,8 @@ def train(
             with _Bar(trainer.options.steps, trainer.step) as bar:
                 status = trainer.run(bar)
     except OSError as error:  # a full disk or a vanished run folder while writing
-        err.print(f"[bold red]error[/]: cannot write the run: {error.strerror or error}; the last checkpoint is "
-                  f"intact (resume with `fplc train --resume {trainer.run_dir}`)", markup=True)
+        print_error(f"cannot write the run: {error.strerror or error}; the last checkpoint is "
+                  f"intact (resume with `fplc train --resume {trainer.run_dir}`)")
         raise typer.Exit(EXIT_ERRORS) from None
     finally:
         training.restore_interrupt(previous)
@@ -262,7 +262,7 @@ def rollout(
     try:
         reports = training.rollout(run, episodes=episodes, video=video, seed=seed)
     except (training.TrainError, adapters.AdapterError) as error:
-        err.print(f"[bold red]error[/]: {error}", markup=True)
+        print_error(f"{error}")
         raise typer.Exit(EXIT_ERRORS) from None
     if as_json:
         sys.stdout.write(json.dumps([r.__dict__ for r in reports], indent=2) + "\n")
