@@ -43,7 +43,7 @@ from fplc.files import atomic_write
 
 from . import bpg
 from .learner import Learner
-from .train import Progress, RunOptions, Trainer, TrainError, resume, run_name, start, validate_options
+from .train import Progress, RunOptions, Trainer, TrainError, resume, safe_name, start, validate_options
 
 BATCH_FILE = "batch.json"
 BATCH_FORMAT = 1
@@ -290,3 +290,211 @@ class SeedLearner(Learner):
 
     def load_state_dict(self, state: dict) -> None:
         self.stack.load_state_dict(self.index, state)
+
+
+# ---------------------------------------------------------------------------------------------- the batch loop
+class BatchedTrainer:
+    """K seeds' `Trainer`s driven in lock step: each collects its env step (queueing its replay batch), then one
+    stacked update serves all of them; evaluation, logging and checkpoints are each trainer's own."""
+
+    def __init__(self, trainers: list[Trainer], folder: Path, torch_rng: list[torch.Tensor]):
+        algos = sorted({t.options.algo for t in trainers})
+        if algos != ["bpg"]:
+            for t in trainers:
+                t.close()
+            raise TrainError(f"a batch of seeds runs --algo bpg only for now (got {', '.join(algos)})")
+        steps = {t.step for t in trainers}
+        totals = {t.options.steps for t in trainers}
+        if len(steps) > 1 or len(totals) > 1:
+            for t in trainers:
+                t.close()
+            where = ", ".join(f"{t.run_dir.name} at {t.step}/{t.options.steps}" for t in trainers)
+            raise TrainError(f"the seeds of a batch must be at the same step of the same length to run together "
+                             f"({where}); resume them one by one with `fplc train --resume RUN`")
+        self.trainers, self.folder = trainers, folder
+        self.torch_rng = torch_rng  # torch's global generator state of each seed's own run (saved with it)
+        self.stack = StackedBPG([t.learner for t in trainers])
+        self.seeds = [SeedLearner(self.stack, i) for i in range(len(trainers))]
+        for trainer, seed in zip(trainers, self.seeds):
+            seed.latest = trainer.last_metrics
+            trainer.learner = seed
+        self._can_snapshot = [t.env.snapshot() is not None for t in trainers]
+        self._stop = False
+        self.notices = [notice for t in trainers for notice in t.notices]
+
+    @property
+    def step(self) -> int:
+        return self.trainers[0].step
+
+    @property
+    def finished(self) -> bool:
+        return all(t.finished for t in self.trainers)
+
+    def request_stop(self) -> None:
+        self._stop = True
+
+    def save(self, which: list[int] | None = None) -> None:
+        for i in range(len(self.trainers)) if which is None else which:
+            torch.set_rng_state(self.torch_rng[i])
+            self.trainers[i].save()
+
+    def collect(self) -> list[bool]:
+        """One env step of every seed, then their queued updates as one; which seeds' episodes ended."""
+        ended = [t.collect() for t in self.trainers]
+        for i, metrics in self.stack.flush().items():
+            self.seeds[i].latest = self.trainers[i].last_metrics = metrics
+        return ended
+
+    def evaluate(self) -> None:
+        for t in self.trainers:
+            t.evaluate()
+
+    def progress(self) -> Progress:
+        """The batch as one run for the CLI's display: seed 0's clock, the mean over seeds of the latest
+        evaluation and utility."""
+        first = self.trainers[0].progress()
+        evals = [t.last_eval for t in self.trainers if t.last_eval is not None]
+        if evals and len(evals) == len(self.trainers):
+            key = tuple(id(e) for e in evals)
+            if getattr(self, "_eval_key", None) != key:
+                self._eval_key = key
+                self._eval_mean = {name: float(np.mean([e[name] for e in evals])) for name in evals[0]}
+            first.last_eval = self._eval_mean
+        utilities = [t.u_last for t in self.trainers if t.u_last is not None]
+        first.utility = float(np.mean(utilities)) if utilities else None
+        return first
+
+    def run(self, progress: Callable[[Progress], None] | None = None, progress_every: float = 0.25) -> str:
+        """Train every seed to its `options.steps`: "done", "interrupted" (checkpoints saved) or "finished"."""
+        options = self.trainers[0].options
+        if self.finished:
+            self.close()
+            return "finished"
+        status, next_report = "done", 0.0
+        last_saved, last_time = self.step, time.monotonic()
+        due = [False] * len(self.trainers)
+        try:
+            while self.step < options.steps:
+                if self._stop:
+                    status = "interrupted"
+                    break
+                ended = self.collect()
+                if options.eval_every > 0 and self.step % options.eval_every == 0 and self.step < options.steps:
+                    self.evaluate()
+                    due = [True] * len(due)
+                if (options.checkpoint_every and self.step - last_saved >= options.checkpoint_every) or \
+                        (options.checkpoint_seconds and time.monotonic() - last_time >= options.checkpoint_seconds):
+                    due = [True] * len(due)
+                    last_saved, last_time = self.step, time.monotonic()
+                ready = [i for i, d in enumerate(due) if d and (ended[i] or self._can_snapshot[i])]
+                if ready:
+                    self.save(ready)
+                    for i in ready:
+                        due[i] = False
+                if progress is not None and time.perf_counter() >= next_report:
+                    progress(self.progress())
+                    next_report = time.perf_counter() + progress_every
+            if status == "done":
+                self.evaluate()
+            self.save()
+        finally:
+            self.close()
+        if progress is not None:
+            progress(self.progress())
+        return status
+
+    def close(self) -> None:
+        for t in self.trainers:
+            t.close()
+
+
+def write_batch_file(folder: Path, trainers: list[Trainer]) -> None:
+    first = trainers[0].options
+    atomic_write(folder / BATCH_FILE, json.dumps({
+        "fplc_batch": BATCH_FORMAT, "spec_path": first.spec_path, "env_id": first.env_id, "algo": first.algo,
+        "seeds": [t.options.seed for t in trainers], "runs": [t.run_dir.name for t in trainers]}, indent=2))
+
+
+def start_batch(options: RunOptions, seeds: list[int], spec, config=None) -> BatchedTrainer:
+    """A new batch folder `<out>/<spec>-<env>-seeds<first>-<last>-<time>/` holding `batch.json` and one run
+    directory per seed (each exactly what `start` writes for that seed), and its batched trainer."""
+    validate_options(options)
+    out = Path(options.out)
+    base = (f"{safe_name(Path(options.spec_path).stem)}-{safe_name(options.env_id)}-seeds{seeds[0]}-{seeds[-1]}-"
+            f"{time.strftime('%Y%m%d-%H%M%S')}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        folder, suffix = out / base, 1
+        while True:
+            try:
+                folder.mkdir()
+                break
+            except FileExistsError:
+                suffix += 1
+                folder = out / f"{base}-{suffix}"
+    except OSError as error:
+        raise TrainError(f"cannot write the batch folder under {out}: {error.strerror or error}") from None
+    trainers, rngs = [], []
+    try:
+        for seed in seeds:
+            trainers.append(start(replace(options, seed=seed, out=str(folder)), spec, config))
+            rngs.append(torch.get_rng_state())
+        write_batch_file(folder, trainers)
+    except BaseException:
+        for t in trainers:
+            t.close()
+        raise
+    return BatchedTrainer(trainers, folder, rngs)
+
+
+def read_batch_file(folder: Path) -> dict:
+    try:
+        data = json.loads((folder / BATCH_FILE).read_text(encoding="utf-8"))
+        if data.get("fplc_batch") != BATCH_FORMAT or not isinstance(data.get("runs"), list) or \
+                not all(isinstance(name, str) and name and "/" not in name and name not in (".", "..")
+                        for name in data["runs"]):
+            raise ValueError("not an fplc batch file of this format")
+    except (OSError, ValueError, AttributeError) as error:
+        raise TrainError(f"{folder / BATCH_FILE}: damaged ({error})") from None
+    return data
+
+
+def batch_runs(folder: str | Path) -> list[Path]:
+    """The run directories a batch folder lists (present or not), in seed order."""
+    folder = Path(folder)
+    return [folder / name for name in read_batch_file(folder)["runs"]]
+
+
+def resume_batch(folder: str | Path, partial: bool = False, steps: int | None = None, threads: int | None = None,
+                 **changes) -> BatchedTrainer:
+    """The batch in `folder` as its checkpoints left it. A seed whose run directory (or checkpoint) is gone is
+    named, and the others resume only with `partial=True`."""
+    folder = Path(folder)
+    runs = batch_runs(folder)
+    missing = [run for run in runs if not (run / "checkpoint.pt").is_file()]
+    present = [run for run in runs if run not in missing]
+    if missing and (not partial or not present):
+        names = ", ".join(run.name for run in missing)
+        rest = (f"; pass --partial to resume the other {len(present)} seed(s) without them" if present
+                else "; nothing is left to resume")
+        raise TrainError(f"{folder}: {len(missing)} of the batch's {len(runs)} run directories are missing or "
+                         f"have no checkpoint: {names}{rest}")
+    trainers, rngs = [], []
+    try:
+        for run in present:
+            trainers.append(resume(run, steps=steps, threads=threads, **changes))
+            rngs.append(torch.get_rng_state())
+    except BaseException:
+        for t in trainers:
+            t.close()
+        raise
+    notices = [f"{run} is missing; resuming the batch without it" for run in missing]
+    if not all(t.finished for t in trainers):  # a seed finished on its own (resumed alone) stays as it is
+        for t in [t for t in trainers if t.finished]:
+            notices.append(f"{t.run_dir} has already reached its {t.options.steps} steps; left as it is")
+            t.close()
+        rngs = [rng for t, rng in zip(trainers, rngs) if not t.finished]
+        trainers = [t for t in trainers if not t.finished]
+    batch = BatchedTrainer(trainers, folder, rngs)
+    batch.notices.extend(notices)
+    return batch

@@ -96,8 +96,8 @@ def test_a_seed_without_a_batch_is_left_exactly_as_it_was():
     got = stack.update({0: random_batch(gen, 32), 1: batch, 2: random_batch(gen, 32)})[1]
     np.testing.assert_allclose(got["loss/critic"], want["loss/critic"], rtol=METRIC_RTOL)
     assert float(stack.state_dict(1)["critic_opt"]["state"][0]["step"]) == 1.0
-    assert max(float((a - b).abs().max()) for a, b in zip(single.parameters(), stack.learners[1].parameters())) \
-        <= WEIGHT_ATOL
+    pairs = zip(single.parameters(), stack.learners[1].parameters())
+    assert max(float((a - b).detach().abs().max()) for a, b in pairs) <= WEIGHT_ATOL
 
 
 @pytest.mark.parametrize("text, seeds", [("0-3", [0, 1, 2, 3]), ("0,3,5", [0, 3, 5]), ("7", [7]),
@@ -112,3 +112,98 @@ def test_parse_seeds(text, seeds):
 def test_parse_seeds_refuses(text, reason):
     with pytest.raises(ValueError, match=reason):
         batched.parse_seeds(text)
+
+
+# ---------------------------------------------------------------------------------------------- the loop
+from fplc.runtime import train as training  # noqa: E402
+
+SMALL = bpg.BPGConfig(learning_starts=100, batch_size=32, actor_hidden=(16,), critic_hidden=(32, 32),
+                      eval_episodes=2, polyak=0.9)
+WALL_CLOCK = {"time_s", "steps_per_s"}
+LOSSES = {"loss/critic", "loss/td", "loss/fv", "loss/actor", "utility", "fq/mean", "fq_pi/angle", "fq_pi/actuation"}
+
+
+def options(out, steps=400, seed=0):
+    return training.RunOptions(spec_path=str(SPEC), env_id="Pendulum-v1", steps=steps, seed=seed, out=str(out),
+                               eval_every=200)
+
+
+def csv_rows(run_dir, drop=WALL_CLOCK):
+    import csv
+
+    with open(Path(run_dir) / "metrics.csv", newline="") as f:
+        return [{k: v for k, v in row.items() if k not in drop} for row in csv.DictReader(f)]
+
+
+def fplc_cli(*args):
+    return subprocess.run([sys.executable, "-m", "fplc", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
+
+
+def test_a_batch_of_one_is_the_single_seed_run_bit_for_bit(tmp_path):
+    """With K = 1 the batched kernels are the single-seed ones, so the loop's wiring (random streams, queued
+    updates, u_last, checkpoints) must reproduce `fplc train --seed 1` exactly."""
+    batch = batched.start_batch(options(tmp_path / "batch"), [1], fplc.load(SPEC), SMALL)
+    assert batch.run() == "done"
+    single = training.start(options(tmp_path / "single", seed=1), fplc.load(SPEC), SMALL)
+    assert single.run() == "done"
+    (seed,) = batch.trainers
+    assert all(torch.equal(a, b) for a, b in zip(seed.agent.parameters(), single.agent.parameters()))
+    # every column but the loss ones, which a batched train row takes from the update before (module docstring)
+    assert csv_rows(seed.run_dir, WALL_CLOCK | LOSSES) == csv_rows(single.run_dir, WALL_CLOCK | LOSSES)
+    a, b = (torch.load(t.run_dir / "checkpoint.pt", weights_only=True) for t in (seed, single))
+    assert set(a) == set(b) and set(a["learner"]) == set(b["learner"])
+    assert all(torch.equal(a["learner"]["networks"][n], b["learner"]["networks"][n]) for n in b["learner"]["networks"])
+    for opt in ("actor_opt", "critic_opt"):
+        for j, entry in b["learner"][opt]["state"].items():
+            assert all(torch.equal(a["learner"][opt]["state"][j][n], entry[n]) for n in entry)
+
+
+def test_batched_run_writes_ordinary_run_directories_that_resume_alone_or_together(tmp_path):
+    result = fplc_cli("train", str(SPEC), "--env", "Pendulum-v1", "--seeds", "0,3", "--steps", "300",
+                      "--eval-every", "200", "--set", "learning_starts=100", "--set", "batch_size=32", "--set",
+                      "critic_hidden=32,32", "--set", "eval_episodes=1", "--out", str(tmp_path), "--quiet")
+    assert result.returncode == 0, result.stderr
+    (folder,) = tmp_path.iterdir()
+    assert "seeds0-3" in folder.name
+    info = json.loads((folder / batched.BATCH_FILE).read_text())
+    assert info["seeds"] == [0, 3]
+    runs = batched.batch_runs(folder)
+    for run, seed in zip(runs, (0, 3)):
+        assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "config.json", "lock", "metrics.csv",
+                                                         "spec.fpl"]
+        saved = training.load_run(run)  # the single-seed format, read by the single-seed code
+        assert saved.options.seed == seed and saved.state["step"] == 300
+        config = json.loads((run / "config.json").read_text())
+        assert config["options"]["seed"] == seed and config["config"]["critic_hidden"] == [32, 32]
+        header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+        assert "loss/critic" in header and "eval/fulfillment/angle" in header
+        assert [r["step"] for r in csv_rows(run) if r["phase"] == "eval"] == ["200", "300"]
+    # one seed alone, with the single-seed command
+    result = fplc_cli("train", "--resume", str(runs[1]), "--steps", "400", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert training.load_run(runs[1]).state["step"] == 400
+    # the batch: seed 3 is done, so only seed 0 continues (and says so)
+    result = fplc_cli("train", "--resume", str(folder), "--steps", "400", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert "already reached its 400 steps" in result.stderr
+    assert training.load_run(runs[0]).state["step"] == 400
+    # a deleted seed is named; the rest resume only with --partial
+    import shutil
+
+    shutil.rmtree(runs[1])
+    result = fplc_cli("train", "--resume", str(folder), "--steps", "500", "--quiet")
+    assert result.returncode == 1 and runs[1].name in result.stderr and "--partial" in result.stderr
+    assert "Traceback" not in result.stderr and training.load_run(runs[0]).state["step"] == 400
+    result = fplc_cli("train", "--resume", str(folder), "--steps", "500", "--partial", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert training.load_run(runs[0]).state["step"] == 500 and "missing" in result.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--seeds", ""], "no empty items"), (["--seeds", "-2"], "negative"),
+    (["--seeds", "0-3", "--seed", "1"], "not both"), (["--seeds", "0-1", "--algo", "fpl-sac"], "bpg only"),
+    (["--partial"], "goes with --resume")])
+def test_bad_seeds_are_usage_errors(args, message):
+    result = fplc_cli("train", str(SPEC), "--env", "Pendulum-v1", *args, "--out", "/nonexistent/never")
+    assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr

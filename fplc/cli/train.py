@@ -144,6 +144,11 @@ def train(
                                      "<run>/tensorboard/."),
     wandb: bool = typer.Option(False, "--wandb", help="Also log to Weights & Biases (pip install wandb)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress display (the CSV is written as always)."),
+    seeds: Optional[str] = typer.Option(None, "--seeds", help="Train several seeds at once in one process, e.g. "
+                                        "0-7 or 0,3,5 (bpg): one batched update for all of them, one run "
+                                        "directory per seed inside a batch folder."),
+    partial: bool = typer.Option(False, "--partial", help="With --resume BATCH_FOLDER: resume the seeds that are "
+                                 "left when some run directories were deleted."),
 ) -> None:
     """Train a policy on SPEC's utility in env ENV (BPG by default); logs to runs/<...>/metrics.csv."""
     adapters, training = _runtime()
@@ -165,6 +170,9 @@ def train(
         set_values = training.parse_sets(sets)
     except ValueError as error:
         raise usage_error(str(error)) from None
+    if seeds is not None or partial or (resume is not None and (resume / "batch.json").is_file()):
+        _train_batch(spec_path, env, algo, steps, seed, seeds, partial, out_dir, resume, eval_every, checkpoint_every,
+                     checkpoint_seconds, config_file, set_values, threads, no_fpl, tensorboard, wandb, quiet)
     try:
         if resume is not None:
             if not resume.is_dir():
@@ -240,6 +248,101 @@ def train(
     minutes = trainer.wall_time() / 60
     out.print(f"{run_dir}: {trainer.step} steps in {minutes:.1f} min; "
               f"eval return {ev.get('eval/return', float('nan')):.1f}, utility {ev.get('eval/utility', float('nan')):.3f}")
+    raise typer.Exit(EXIT_OK)
+
+
+def _train_batch(spec_path, env, algo, steps, seed, seeds, partial, out_dir, resume, eval_every, checkpoint_every,
+                 checkpoint_seconds, config_file, set_values, threads, no_fpl, tensorboard, wandb, quiet) -> None:
+    """`fplc train --seeds ...` and `fplc train --resume BATCH_FOLDER [--partial]` (fplc.runtime.batched)."""
+    adapters, training = _runtime()
+    from ..runtime import batched
+
+    if seeds is not None and seed is not None:
+        raise usage_error("give either --seed N (one run) or --seeds LIST (a batch), not both")
+    if seeds is not None and resume is not None:
+        raise usage_error("--seeds starts a new batch; resume one with `fplc train --resume BATCH_FOLDER`")
+    if partial and resume is None:
+        raise usage_error("--partial goes with --resume BATCH_FOLDER")
+    if seeds is not None:
+        try:
+            seed_list = batched.parse_seeds(seeds)
+        except ValueError as error:
+            raise usage_error(str(error)) from None
+        if (algo or training.DEFAULT_ALGO) != "bpg":
+            raise usage_error(f"--seeds runs --algo bpg only for now (got --algo {algo}); train other learners' "
+                              f"seeds one by one with --seed")
+    try:
+        if resume is not None:
+            if not (resume / "batch.json").is_file():
+                raise usage_error(f"--partial: {resume} is not a batch folder (it has no batch.json)")
+            if spec_path is not None or config_file is not None or set_values or env or algo or no_fpl or \
+                    seed is not None:
+                raise usage_error(f"--resume continues the batch in {resume} as it was started: a SPEC, --env, "
+                                  f"--algo, --seed, --no-fpl, --config or --set cannot change it. Start a new batch "
+                                  f"instead.")
+            batch = batched.resume_batch(resume, partial=partial, steps=steps, threads=threads, eval_every=eval_every,
+                                         checkpoint_every=checkpoint_every, checkpoint_seconds=checkpoint_seconds,
+                                         tensorboard=tensorboard or None, wandb=wandb or None)
+            for notice in batch.notices:
+                err.print(f"note: {notice}")
+            if batch.finished:
+                batch.close()
+                out.print(f"{resume}: already finished at step {batch.step}; nothing to do (pass --steps N to "
+                          f"extend it)")
+                raise typer.Exit(EXIT_OK)
+            err.print(f"resuming the {len(batch.trainers)} seeds of {resume} at step {batch.step}")
+        else:
+            if spec_path is None or env is None:
+                raise usage_error("give a SPEC and --env ID with --seeds")
+            env_id, notice = adapters.resolve_id(env)
+            if notice:
+                err.print(f"note: {notice}")
+            training.check_env_id(env_id)
+            if out_dir.exists() and not out_dir.is_dir():
+                raise usage_error(f"--out {out_dir} is a file; give a folder for the run directories")
+            spec = load_spec(spec_path)
+            config, sources = training.resolve_config(spec_path, env_id, "bpg", config_file, set_values)
+            options = training.RunOptions(
+                spec_path=str(spec_path), env_id=env_id, steps=steps or 10_000, seed=seed_list[0], out=str(out_dir),
+                eval_every=1000 if eval_every is None else eval_every, threads=threads, no_fpl=no_fpl,
+                overrides_path=sources[0] if sources else None, algo="bpg",
+                checkpoint_every=5000 if checkpoint_every is None else checkpoint_every,
+                checkpoint_seconds=300.0 if checkpoint_seconds is None else checkpoint_seconds,
+                tensorboard=tensorboard, wandb=wandb)
+            batch = batched.start_batch(options, seed_list, spec, config)
+            if sources:
+                err.print(f"hyperparameters from {', '.join(sources)}")
+    except adapters.AdapterError as error:
+        raise usage_error(str(error)) from None
+    except training.TrainError as error:
+        print_error(f"{error}")
+        raise typer.Exit(EXIT_ERRORS) from None
+
+    previous = training.install_interrupt(batch)
+    try:
+        if quiet:
+            status = batch.run(None)
+        elif not err.is_terminal:
+            status = batch.run(_Lines())
+        else:
+            with _Bar(batch.trainers[0].options.steps, batch.step) as bar:
+                status = batch.run(bar)
+    except OSError as error:
+        print_error(f"cannot write the runs: {error.strerror or error}; the last checkpoints are intact (resume "
+                    f"with `fplc train --resume {batch.folder}`)")
+        raise typer.Exit(EXIT_ERRORS) from None
+    finally:
+        training.restore_interrupt(previous)
+    if status == "interrupted":
+        err.print(f"interrupted at step {batch.step}: checkpoints saved; continue with "
+                  f"`fplc train --resume {batch.folder}`")
+        raise typer.Exit(130)
+    for trainer in batch.trainers:
+        ev = trainer.last_eval or {}
+        out.print(f"{trainer.run_dir}: seed {trainer.options.seed}, eval return "
+                  f"{ev.get('eval/return', float('nan')):.1f}, utility {ev.get('eval/utility', float('nan')):.3f}")
+    minutes = batch.trainers[0].wall_time() / 60
+    out.print(f"{batch.folder}: {len(batch.trainers)} seeds × {batch.step} steps in {minutes:.1f} min")
     raise typer.Exit(EXIT_OK)
 
 
