@@ -559,6 +559,15 @@ def solve_each(p: float, target: float, values: Sequence[float], mode: str) -> l
     return out
 
 
+def _nudged(t: float, direction: float) -> float:
+    """t moved by _NUDGE in `direction`, rounded so that it stays within _NUDGE of t (t + 1e-9 can round to
+    1.0000000000000751e-9 away, and the certificate promises 1e-9)."""
+    v = t + direction * _NUDGE
+    while abs(v - t) > _NUDGE:
+        v = math.nextafter(v, t)
+    return v
+
+
 def _kids(node) -> tuple:
     if isinstance(node, ir.Mean):
         return node.operands
@@ -703,7 +712,7 @@ class _Analysis:
         (At a bound where the utility is infinitely steep, a point within rounding of the bound can miss y by
         more than the tolerance; the nudge keeps the certificate honest: within 1e-9 of the bound, and ≥ y.)
         """
-        candidates = [t, t + _NUDGE if side == "min" else t - _NUDGE]
+        candidates = [t, _nudged(t, 1.0 if side == "min" else -1.0)]
         best = None
         for k, v in enumerate(candidates):
             lo, hi = self.domain[i]
