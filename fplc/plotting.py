@@ -139,3 +139,163 @@ def plot_runs(runs: list[Run], output: str | Path, smooth_window: int = 10, titl
     fig.savefig(output, dpi=dpi)
     plt.close(fig)
     return output
+
+
+# ---------------------------------------------------------------------------------------------- over seeds
+BATCH_FILE = "batch.json"  # written by `fplc train --seeds` (fplc.runtime.batched) in the batch's folder
+
+
+def expand_runs(path: str | Path) -> list[Path]:
+    """A run folder or metrics.csv as itself; a batch folder of `fplc train --seeds` as the run folders it lists
+    that still exist (PlotError if none does)."""
+    path = Path(path)
+    batch = path / BATCH_FILE
+    if not batch.is_file():
+        return [path]
+    try:
+        names = json.loads(batch.read_text(encoding="utf-8"))["runs"]
+        runs = [path / str(name) for name in names]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise PlotError(f"{batch}: damaged ({error})") from None
+    present = [run for run in runs if (run / METRICS).is_file()]
+    if not present:
+        raise PlotError(f"{path}: none of the batch's run folders has a {METRICS}")
+    return present
+
+
+def _config_key(run: Run) -> tuple:
+    """What makes runs seeds of one configuration: everything in config.json but the seed and where it went."""
+    try:
+        config = json.loads((run.path / "config.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return ("metrics", str(run.path))  # no config: a group of its own
+    options = dict(config.get("options", {}))
+    for name in ("seed", "out", "steps", "threads", "eval_every", "checkpoint_every", "checkpoint_seconds",
+                 "tensorboard", "wandb"):
+        options.pop(name, None)
+    options["spec_path"] = Path(str(options.get("spec_path", ""))).stem
+    return ("config", json.dumps({"options": options, "config": config.get("config")}, sort_keys=True))
+
+
+def _seed(run: Run) -> int | None:
+    try:
+        return int(json.loads((run.path / "config.json").read_text(encoding="utf-8"))["options"]["seed"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+@dataclass
+class SeedGroup:
+    """Runs of one configuration (seeds), with the evaluation curves' mean and 95 % bootstrap interval over
+    seeds at the evaluation steps every seed has reached."""
+
+    label: str
+    runs: list[Run]
+    steps: np.ndarray  # evaluation steps common to every seed
+    mean: dict[str, np.ndarray]  # eval column -> mean over seeds at `steps`
+    low: dict[str, np.ndarray]  # ... lower end of the 95 % bootstrap interval of the mean
+    high: dict[str, np.ndarray]
+
+
+def group_seeds(runs: list[Run], confidence: float = 0.95, resamples: int = 2000) -> list[SeedGroup]:
+    """Group runs by configuration and aggregate each group's evaluation curves over its seeds (the interval is
+    `scipy.stats.bootstrap`'s percentile interval of the mean, seeded so a plot is reproducible; a group of one
+    run has no interval: low = high = its values)."""
+    from scipy.stats import bootstrap
+
+    keyed: dict[tuple, list[Run]] = {}
+    for run in runs:
+        keyed.setdefault(_config_key(run), []).append(run)
+    groups = []
+    for members in keyed.values():
+        common = None
+        for run in members:
+            steps = set(run.eval.get("step", np.array([])).tolist())
+            common = steps if common is None else common & steps
+        steps = np.array(sorted(common or ()), dtype=np.float64)
+        columns = [c for c in members[0].eval if c.startswith("eval/") and all(c in r.eval for r in members)]
+        mean, low, high = {}, {}, {}
+        for column in columns:
+            table = np.array([[run.eval[column][list(run.eval["step"]).index(s)] for s in steps] for run in members])
+            table = table.reshape(len(members), len(steps))
+            mean[column] = table.mean(axis=0) if len(members) else table
+            if len(members) > 1 and len(steps) and np.all(np.isfinite(table)):
+                ci = bootstrap((table,), np.mean, axis=0, confidence_level=confidence, n_resamples=resamples,
+                               method="percentile", rng=np.random.default_rng(0)).confidence_interval
+                low[column], high[column] = np.asarray(ci.low), np.asarray(ci.high)
+            else:
+                low[column], high[column] = mean[column].copy(), mean[column].copy()
+        first = members[0].label
+        base = first.split(" seed ")[0] if " seed " in first else first
+        label = f"{base} ({len(members)} seed{'s' if len(members) != 1 else ''})"
+        groups.append(SeedGroup(label, members, steps, mean, low, high))
+    return groups
+
+
+def seed_summary(groups: list[SeedGroup]) -> list[dict]:
+    """Per-seed and aggregate numbers, as `fplc plot --json` prints them: each seed's last evaluation, and per
+    evaluation step the mean and 95 % interval over seeds."""
+    summary = []
+    for group in groups:
+        seeds = []
+        for run in group.runs:
+            last = {c: float(v[-1]) for c, v in run.eval.items() if c.startswith("eval/") and len(v)}
+            seeds.append({"run": str(run.path), "seed": _seed(run),
+                          "last_eval_step": float(run.eval["step"][-1]) if len(run.eval.get("step", ())) else None,
+                          "last_eval": last})
+        curves = {column: {"mean": group.mean[column].tolist(), "low": group.low[column].tolist(),
+                           "high": group.high[column].tolist()} for column in group.mean}
+        final = {column: {"mean": float(v["mean"][-1]), "low": float(v["low"][-1]), "high": float(v["high"][-1])}
+                 for column, v in curves.items() if v["mean"]}
+        summary.append({"label": group.label, "seeds": seeds, "steps": group.steps.tolist(), "final": final,
+                        "curves": curves})
+    return json.loads(json.dumps(summary).replace("NaN", "null"))
+
+
+def plot_seed_groups(groups: list[SeedGroup], output: str | Path, title: str | None = None, dpi: int = 110) -> Path:
+    """The panels of `plot_runs` over seeds: each seed's evaluation curve as a thin line, the mean over seeds
+    bold, the 95 % bootstrap interval of the mean as a band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    leaves: list[str] = []
+    for group in groups:
+        for run in group.runs:
+            leaves += [leaf for leaf in run.leaves if leaf not in leaves]
+    panels = [("return", "env return"), ("utility", "utility u(r̄)")] + [(f"fulfillment/{leaf}", leaf) for leaf in leaves]
+    columns = 2 if len(panels) <= 4 else 3
+    rows = math.ceil(len(panels) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.4 * rows), squeeze=False,
+                             constrained_layout=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for index, (key, name) in enumerate(panels):
+        ax = axes.flat[index]
+        column = f"eval/{key}"
+        for number, group in enumerate(groups):
+            colour = colours[number % len(colours)]
+            for run in group.runs:
+                y = run.eval.get(column)
+                if y is not None and len(y):
+                    ax.plot(run.eval["step"], y, color=colour, alpha=0.3, linewidth=0.8)
+            if column in group.mean and len(group.steps):
+                ax.fill_between(group.steps, group.low[column], group.high[column], color=colour, alpha=0.2,
+                                linewidth=0)
+                ax.plot(group.steps, group.mean[column], "o-", color=colour, markersize=3, linewidth=2,
+                        label=group.label if index == 0 else None)
+        ax.set(title=name, xlabel="env step")
+        if key != "return":
+            ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    handles, _ = axes.flat[0].get_legend_handles_labels()
+    if handles:
+        axes.flat[0].legend(fontsize=8, loc="best")
+    fig.suptitle(title or "evaluation over seeds: mean (bold), 95 % bootstrap interval (band), each seed (thin)")
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output, dpi=dpi)
+    plt.close(fig)
+    return output
