@@ -78,10 +78,15 @@ def parse_seeds(text: str) -> list[int]:
 
 # ---------------------------------------------------------------------------------------------- the stacked learner
 def stacked_mlp(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-    """`bpg.mlp_forward` for K seeds: params [W0, b0, W1, b1, ...] with W (K, out, in), b (K, out); x (K, B, in)."""
+    """`bpg.mlp_forward` for K seeds: params [W0ᵀ, b0, W1ᵀ, b1, ...] with Wᵀ (K, in, out), b (K, out); x (K, B, in).
+
+    The weights are stored transposed (as x @ Wᵀ reads them): the batched product then reads both operands in
+    order, and the weight gradient comes out contiguous (with (K, out, in) weights it came out transposed and
+    had to be copied for Adam; this layout measured ≈ 25 % faster on the forward product, benchmarks/train_speed.py
+    --layers)."""
     layers = len(params) // 2
     for i in range(layers):
-        x = torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i].transpose(1, 2))
+        x = torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i])
         if i < layers - 1:
             x = F.relu(x)
     return x
@@ -101,11 +106,19 @@ def clip_per_seed(grads: list[torch.Tensor], max_norm: float) -> None:
         g.mul_(coef.view(k, *([1] * (g.dim() - 1))))
 
 
+def _stacked_layout(tensor: torch.Tensor) -> torch.Tensor:
+    """A weight matrix (out, in) as the stack keeps it, (in, out), and back (a transposed view); biases as they are."""
+    return tensor.t() if tensor.dim() == 2 else tensor
+
+
 class StackedBPG:
     """The networks, targets and Adam states of K `bpg.Learner`s stacked along a leading seed axis, and their
     update as one computation. The learners keep their parameters as views of their slice."""
 
-    def __init__(self, learners: list[bpg.Learner]):
+    def __init__(self, learners: list[bpg.Learner], compile: bool = False):
+        """`compile=True` runs the critic loss and the actor loss's networks (forward and backward) through
+        `torch.compile` (inductor, which needs a C++ compiler). Off by default: it costs its compile time and
+        measured no faster per update (docs/performance.md, `benchmarks/train_speed.py --compile`)."""
         if not learners:
             raise ValueError("a batch needs at least one learner")
         first = learners[0]
@@ -120,15 +133,15 @@ class StackedBPG:
         self.utility = first.problem.utility
         self.sigmoid = self.config.critic_head == "sigmoid"
         with torch.no_grad():
-            self.nets = {name: [torch.stack([getattr(l.agent, name)[i].detach() for l in learners]).contiguous()
-                                for i in range(len(getattr(first.agent, name)))] for name in NETWORKS}
+            self.nets = {name: [torch.stack([_stacked_layout(getattr(l.agent, name)[i].detach()) for l in learners])
+                                .contiguous() for i in range(len(getattr(first.agent, name)))] for name in NETWORKS}
         for name in ("actor_params", "critic_params"):
             for tensor in self.nets[name]:
                 tensor.requires_grad_(True)
         for k, learner in enumerate(learners):
             for name in NETWORKS:
                 for param, stacked in zip(getattr(learner.agent, name), self.nets[name]):
-                    param.data = stacked.detach()[k]
+                    param.data = _stacked_layout(stacked.detach()[k])  # a view: (in, out) read as (out, in)
         # Adam's state per optimiser: stacked moments and one step count per (seed, parameter), as a single-seed
         # fused Adam keeps it; loaded from each learner's own optimiser (a fresh or a resumed one).
         self.moments = {}
@@ -140,6 +153,10 @@ class StackedBPG:
         for k, learner in enumerate(learners):
             self._load_optimisers(k, learner)
         self.queued: dict[int, list[dict]] = {}
+        self._critic_loss, self._actor_loss, self._policy_fq = self.critic_loss, self.actor_loss, self.policy_fq
+        if compile:
+            self._critic_loss = torch.compile(self.critic_loss, dynamic=False)
+            self._policy_fq = torch.compile(self.policy_fq, dynamic=False)
 
     # ------------------------------------------------------------------ one update for all seeds
     def critic(self, params, obs, action):
@@ -158,18 +175,11 @@ class StackedBPG:
         batch = {name: torch.stack([batches.get(i, stand_in)[name] for i in range(k)]) for name in stand_in}
         critic_p, actor_p = nets["critic_params"], nets["actor_params"]
 
-        with torch.no_grad():
-            next_action = self.actor(nets["actor_target_params"], batch["next_obs"])
-            next_fq = self.critic(nets["critic_target_params"], batch["next_obs"], next_action)
-            target = (1.0 - config.gamma) * batch["reward"] + config.gamma * (1.0 - batch["terminated"]) * next_fq
-        fq = self.critic(critic_p, batch["obs"], batch["action"])
-        loss_td, loss_fv = per_seed_rms(target - fq), per_seed_rms(batch["fv"] - fq)
-        loss_c = loss_td + config.alpha_fv * loss_fv
+        loss_c, loss_td, loss_fv, fq_mean = self._critic_loss(
+            critic_p, nets["actor_target_params"], nets["critic_target_params"], batch["obs"], batch["action"],
+            batch["reward"], batch["next_obs"], batch["terminated"], batch["fv"])
         self._step("critic_opt", critic_p, loss_c, config.critic_lr, active)
-
-        fq_pi = self.critic(critic_p, batch["obs"], self.actor(actor_p, batch["obs"]))
-        u = self.utility(fq_pi.reshape(-1, fq_pi.shape[-1])).reshape(k, -1)
-        loss_a = -u.mean(dim=1)
+        loss_a, fq_pi = self._actor_loss(actor_p, critic_p, batch["obs"])
         self._step("actor_opt", actor_p, loss_a, config.actor_lr, active)
 
         with torch.no_grad():
@@ -180,8 +190,8 @@ class StackedBPG:
                     targets = [t[i] for t in targets for i in active]
                     sources = [s.detach()[i] for s in sources for i in active]
                 torch._foreach_lerp_(targets, [s.detach() for s in sources], 1.0 - config.polyak)
-            scalars = torch.stack([loss_td, loss_fv, loss_c, fq.mean(dim=(1, 2)), loss_a, -loss_a], dim=1)
-            table = torch.cat([scalars, fq_pi.mean(dim=1)], dim=1).tolist()
+            scalars = torch.stack([loss_td, loss_fv, loss_c, fq_mean, loss_a, -loss_a], dim=1)
+            table = torch.cat([scalars, fq_pi], dim=1).tolist()
         names = ("loss/td", "loss/fv", "loss/critic", "fq/mean", "loss/actor", "utility")
         out = {}
         for i in active:
@@ -190,12 +200,33 @@ class StackedBPG:
             self.learners[i].u_last = out[i]["utility"]
         return out
 
+    def critic_loss(self, critic_p, actor_target_p, critic_target_p, obs, action, reward, next_obs, terminated, fv):
+        """`bpg.critic_loss` per seed: (L_TD + α_FV·L_FV, L_TD, L_FV, mean FQ), each of shape (K,)."""
+        config = self.config
+        with torch.no_grad():
+            next_fq = self.critic(critic_target_p, next_obs, self.actor(actor_target_p, next_obs))
+            target = (1.0 - config.gamma) * reward + config.gamma * (1.0 - terminated) * next_fq
+        fq = self.critic(critic_p, obs, action)
+        loss_td, loss_fv = per_seed_rms(target - fq), per_seed_rms(fv - fq)
+        return loss_td + config.alpha_fv * loss_fv, loss_td, loss_fv, fq.detach().mean(dim=(1, 2))
+
+    def policy_fq(self, actor_p, critic_p, obs):
+        """FQ(s, π(s)) for every seed: the networks part of the actor loss (what `compile=True` compiles)."""
+        return self.critic(critic_p, obs, self.actor(actor_p, obs))
+
+    def actor_loss(self, actor_p, critic_p, obs):
+        """`bpg.actor_loss` per seed: (−mean u(FQ(s, π(s))) of shape (K,), FQ(s, π(s)) averaged over the batch).
+
+        The utility runs eagerly even with `compile=True`: dynamo cannot trace into the compiled spec's functions
+        (their module, `fplc_compiled_torch`, is not importable, which dynamo needs for their globals)."""
+        fq = self._policy_fq(actor_p, critic_p, obs)
+        u = self.utility(fq.reshape(-1, fq.shape[-1])).reshape(fq.shape[0], -1)
+        return -u.mean(dim=1), fq.detach().mean(dim=1)
+
     def _step(self, opt_name: str, params: list[torch.Tensor], loss: torch.Tensor, lr: float,
               active: list[int]) -> None:
         """`bpg.step` per seed: gradients of each seed's loss, that seed's clip, Adam over that seed's slices."""
-        # contiguous: the weight gradient of a transposed operand comes back transposed, and the fused Adam
-        # kernel walks its tensors' memory in order
-        grads = [g.contiguous() for g in torch.autograd.grad(loss.sum(), params)]
+        grads = list(torch.autograd.grad(loss.sum(), params))
         clip_per_seed(grads, self.config.max_grad_norm)
         exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
         adam([p.detach()[i] for i in active for p in params], [g[i] for i in active for g in grads],
@@ -225,14 +256,16 @@ class StackedBPG:
         """Seed `index`'s learner state exactly as `bpg.Learner.state_dict` writes it (unstacked copies)."""
         learner = self.learners[index]
         state = learner.state_dict()
-        state["networks"] = {name: tensor.clone() for name, tensor in state["networks"].items()}
+        state["networks"] = {name: tensor.clone(memory_format=torch.contiguous_format)
+                             for name, tensor in state["networks"].items()}
         for opt_name in ("actor_opt", "critic_opt"):
             exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
             seed_steps = steps[index]
             state[opt_name] = {
                 "state": {} if float(seed_steps[0]) == 0 else {
-                    i: {"step": seed_steps[i].clone(), "exp_avg": exp_avgs[i][index].clone(),
-                        "exp_avg_sq": exp_avg_sqs[i][index].clone()} for i in range(len(seed_steps))},
+                    i: {"step": seed_steps[i].clone(), "exp_avg": _stacked_layout(exp_avgs[i][index]).contiguous(),
+                        "exp_avg_sq": _stacked_layout(exp_avg_sqs[i][index]).contiguous()}
+                    for i in range(len(seed_steps))},
                 "param_groups": state[opt_name]["param_groups"]}
         return state
 
@@ -247,8 +280,8 @@ class StackedBPG:
             saved = getattr(learner.agent, opt_name).state_dict()["state"]
             for i in range(len(exp_avgs)):
                 entry = saved.get(i)
-                exp_avgs[i][index] = 0.0 if entry is None else entry["exp_avg"]
-                exp_avg_sqs[i][index] = 0.0 if entry is None else entry["exp_avg_sq"]
+                exp_avgs[i][index] = 0.0 if entry is None else _stacked_layout(entry["exp_avg"])
+                exp_avg_sqs[i][index] = 0.0 if entry is None else _stacked_layout(entry["exp_avg_sq"])
                 steps[index][i] = torch.tensor(0.0 if entry is None else float(entry["step"]))
 
 
@@ -297,7 +330,7 @@ class BatchedTrainer:
     """K seeds' `Trainer`s driven in lock step: each collects its env step (queueing its replay batch), then one
     stacked update serves all of them; evaluation, logging and checkpoints are each trainer's own."""
 
-    def __init__(self, trainers: list[Trainer], folder: Path, torch_rng: list[torch.Tensor]):
+    def __init__(self, trainers: list[Trainer], folder: Path, torch_rng: list[torch.Tensor], compile: bool = False):
         algos = sorted({t.options.algo for t in trainers})
         if algos != ["bpg"]:
             for t in trainers:
@@ -313,7 +346,7 @@ class BatchedTrainer:
                              f"({where}); resume them one by one with `fplc train --resume RUN`")
         self.trainers, self.folder = trainers, folder
         self.torch_rng = torch_rng  # torch's global generator state of each seed's own run (saved with it)
-        self.stack = StackedBPG([t.learner for t in trainers])
+        self.stack = StackedBPG([t.learner for t in trainers], compile=compile)
         self.seeds = [SeedLearner(self.stack, i) for i in range(len(trainers))]
         for trainer, seed in zip(trainers, self.seeds):
             seed.latest = trainer.last_metrics
@@ -415,7 +448,7 @@ def write_batch_file(folder: Path, trainers: list[Trainer]) -> None:
         "seeds": [t.options.seed for t in trainers], "runs": [t.run_dir.name for t in trainers]}, indent=2))
 
 
-def start_batch(options: RunOptions, seeds: list[int], spec, config=None) -> BatchedTrainer:
+def start_batch(options: RunOptions, seeds: list[int], spec, config=None, compile: bool = False) -> BatchedTrainer:
     """A new batch folder `<out>/<spec>-<env>-seeds<first>-<last>-<time>/` holding `batch.json` and one run
     directory per seed (each exactly what `start` writes for that seed), and its batched trainer."""
     validate_options(options)
@@ -444,7 +477,7 @@ def start_batch(options: RunOptions, seeds: list[int], spec, config=None) -> Bat
         for t in trainers:
             t.close()
         raise
-    return BatchedTrainer(trainers, folder, rngs)
+    return BatchedTrainer(trainers, folder, rngs, compile=compile)
 
 
 def read_batch_file(folder: Path) -> dict:

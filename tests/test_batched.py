@@ -140,23 +140,32 @@ def fplc_cli(*args):
                           timeout=300, env={**__import__("os").environ, "OMP_NUM_THREADS": "1"})
 
 
-def test_a_batch_of_one_is_the_single_seed_run_bit_for_bit(tmp_path):
-    """With K = 1 the batched kernels are the single-seed ones, so the loop's wiring (random streams, queued
-    updates, u_last, checkpoints) must reproduce `fplc train --seed 1` exactly."""
-    batch = batched.start_batch(options(tmp_path / "batch"), [1], fplc.load(SPEC), SMALL)
+def test_a_batched_seed_follows_its_single_seed_run(tmp_path):
+    """The loop's wiring (random streams, queued updates, u_last, checkpoints) against `fplc train --seed N`:
+    identical until the first update, then equal to float32 rounding. Not bit for bit, and not for long: the
+    rounding differences of the batched products feed back through the actions into the env, and a run is a
+    chaotic system — over 100 updates they grow from 1e-6 to ≈ 2e-4 here, by 200 more they reach 1e-2."""
+    batch = batched.start_batch(options(tmp_path / "batch", steps=300), [0, 1], fplc.load(SPEC), SMALL)
     assert batch.run() == "done"
-    single = training.start(options(tmp_path / "single", seed=1), fplc.load(SPEC), SMALL)
-    assert single.run() == "done"
-    (seed,) = batch.trainers
-    assert all(torch.equal(a, b) for a, b in zip(seed.agent.parameters(), single.agent.parameters()))
-    # every column but the loss ones, which a batched train row takes from the update before (module docstring)
-    assert csv_rows(seed.run_dir, WALL_CLOCK | LOSSES) == csv_rows(single.run_dir, WALL_CLOCK | LOSSES)
-    a, b = (torch.load(t.run_dir / "checkpoint.pt", weights_only=True) for t in (seed, single))
-    assert set(a) == set(b) and set(a["learner"]) == set(b["learner"])
-    assert all(torch.equal(a["learner"]["networks"][n], b["learner"]["networks"][n]) for n in b["learner"]["networks"])
-    for opt in ("actor_opt", "critic_opt"):
-        for j, entry in b["learner"][opt]["state"].items():
-            assert all(torch.equal(a["learner"][opt]["state"][j][n], entry[n]) for n in entry)
+    for seed in batch.trainers:
+        single = training.start(options(tmp_path / "single", steps=300, seed=seed.options.seed), fplc.load(SPEC),
+                                SMALL)
+        assert single.run() == "done"
+        worst = max(float((a - b).detach().abs().max()) for a, b in zip(seed.agent.parameters(),
+                                                                          single.agent.parameters()))
+        assert 0 < worst <= 1e-3
+        first, other = csv_rows(seed.run_dir), csv_rows(single.run_dir)
+        assert first[0] == other[0] and first[0]["step"] == "200"  # the episode before any update
+        assert first[1]["phase"] == other[1]["phase"] == "eval" and first[1]["step"] == other[1]["step"] == "200"
+        assert first[1] == other[1]
+        assert float(first[-1]["eval/return"]) == pytest.approx(float(other[-1]["eval/return"]), rel=1e-3)
+        a, b = (torch.load(t.run_dir / "checkpoint.pt", weights_only=True) for t in (seed, single))
+        assert set(a) == set(b) and set(a["learner"]) == set(b["learner"])
+        for opt in ("actor_opt", "critic_opt"):
+            assert a["learner"][opt]["state"].keys() == b["learner"][opt]["state"].keys()
+            assert all(torch.equal(a["learner"][opt]["state"][j]["step"], entry["step"])
+                       for j, entry in b["learner"][opt]["state"].items())
+        assert torch.equal(a["torch_rng"], b["torch_rng"]) and a["rng"] == b["rng"]
 
 
 def test_batched_run_writes_ordinary_run_directories_that_resume_alone_or_together(tmp_path):
