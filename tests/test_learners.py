@@ -19,7 +19,7 @@ torch.set_num_threads(1)
 import fplc  # noqa: E402
 from fplc.runtime.learner import ALGOS, Problem, make_learner  # noqa: E402
 
-LEARNERS = ["fpl-td3", "fpl-sac"]
+LEARNERS = ["fpl-td3", "fpl-sac", "fpl-crossq"]
 SPEC = "fulfillment a, b\nutility = a ∧^-1 b"
 LOW, HIGH = np.array([-2.0, 0.0]), np.array([2.0, 1.0])  # an asymmetric box, so scale and bias both matter
 OBS_DIM, ACT_DIM, BATCH = 3, 2, 32
@@ -41,6 +41,8 @@ def make_problem(no_fpl=False, seed=0):
 def small_config(algo, **overrides):
     """Small nets so that the whole file runs in seconds; the learner's own defaults otherwise."""
     values = dict(actor_hidden=(16, 16), critic_hidden=(32, 32), batch_size=BATCH, gamma=0.9)
+    if algo == "fpl-crossq":
+        values["renorm_warmup"] = 3  # so that a few updates also exercise the renormalising branch
     values.update(overrides)
     return module(algo).Config(**values)
 
@@ -195,6 +197,50 @@ def test_td3_smoothing_noise_is_clipped_and_target_actions_stay_in_the_box():
     delta = seen[0] - pi
     assert seen[0].abs().max() <= 1.0
     assert delta.abs().max() <= 0.5 + 1e-6 and delta.abs().max() > 0.25
+
+
+def test_crossq_critic_sees_the_joint_batch_and_has_no_targets():
+    learner = build("fpl-crossq")
+    batch = make_batch()
+    first = learner.critic.q1.net[0]  # BatchRenorm on the critic's input (obs, action)
+    learner.update(batch)
+    joint_obs = torch.cat([batch["obs"], batch["next_obs"]])
+    # one train-mode step from running mean 0: momentum × the mean over the (s, a) AND (s′, a′) halves
+    torch.testing.assert_close(first.running_mean[:OBS_DIM], 0.01 * joint_obs.mean(dim=0))
+    assert int(first.steps) == 1  # one pass per update: the actor's step reads the critic in eval mode
+    assert not learner.critic.training
+    assert not any("target" in name for name in vars(learner))
+
+
+def test_batch_renorm_is_batch_norm_during_warmup_then_clips_r_and_d():
+    from fplc.runtime.fpl_crossq import BatchRenorm1d
+
+    x = torch.randn(64, 4, generator=torch.Generator().manual_seed(0)) * 10.0 + 100.0
+    layer = BatchRenorm1d(4, momentum=0.01, eps=1e-3, warmup=1, relax=0)
+    expected = torch.nn.functional.batch_norm(x, None, None, training=True, eps=1e-3)
+    torch.testing.assert_close(layer(x), expected)  # warm-up step: plain BatchNorm
+    torch.testing.assert_close(layer.running_mean, 0.01 * x.mean(dim=0))
+    # renormalising: running stats (mean ≈ 1, var ≈ 2) are far from the batch's (100, 100): r, d at their limits
+    out = layer(x)
+    torch.testing.assert_close(out.mean(dim=0), torch.full((4,), 5.0), atol=1e-4, rtol=0)  # d = d_max
+    torch.testing.assert_close(out.std(dim=0, unbiased=False), torch.full((4,), 3.0), atol=1e-3, rtol=0)  # r_max
+    layer.eval()
+    steps, mean = int(layer.steps), layer.running_mean.clone()
+    torch.testing.assert_close(layer(x), (x - mean) / (layer.running_var + 1e-3).sqrt())
+    assert int(layer.steps) == steps and torch.equal(layer.running_mean, mean)  # eval mode changes nothing
+
+
+def test_batch_renorm_relaxes_its_limits_linearly():
+    from fplc.runtime.fpl_crossq import BatchRenorm1d
+
+    layer = BatchRenorm1d(2, warmup=10, relax=20)
+    for steps, limits in ((0, (1.0, 0.0)), (9, (1.0, 0.0)), (20, (2.0, 2.5)), (30, (3.0, 5.0)), (99, (3.0, 5.0))):
+        layer.steps.fill_(steps)
+        assert layer.limits() == pytest.approx(limits)
+    x = torch.zeros(8, 2, requires_grad=True)  # a constant batch: zero variance, still finite
+    layer.train()
+    layer(x).sum().backward()
+    assert torch.isfinite(x.grad).all()
 
 
 # ---------------------------------------------------------------------------------------------- checkpoints
