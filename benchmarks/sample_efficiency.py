@@ -473,13 +473,13 @@ def train_bpg(key: RunKey, steps: int, recorder: Recorder, progress: Callable[[i
     recorder.data["config"] = {"spec": str(spec_path.relative_to(ROOT)), "spec_source": spec.source, "algo": algo,
                                "bpg": trainer.config.to_dict(), "overrides": sources[0] if sources else None,
                                "no_fpl": no_fpl, "variant": _jsonable(BPG_VARIANTS[key.algo])}
-    module = trainer.learner.policy()
-
-    @torch.no_grad()
-    def policy(obs):
-        return module(torch.as_tensor(np.asarray(obs), dtype=torch.float32)).numpy()
-
     def hook(t) -> bool:
+        module = t.learner.policy()  # a snapshot of the current weights (learners may return a copy)
+
+        @torch.no_grad()
+        def policy(obs):
+            return module(torch.as_tensor(np.asarray(obs), dtype=torch.float32)).numpy()
+
         recorder.evaluate(t.step, policy)
         ev = t.evaluate()  # the spec's utility of the same deterministic policy
         recorder.data["evals"][-1]["utility"] = round(ev["eval/utility"], 5)

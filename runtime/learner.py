@@ -161,7 +161,8 @@ class Learner:
         raise NotImplementedError
 
     def policy(self):
-        """The deterministic policy as an `nn.Module` obs -> action in the env's units (export, load_policy)."""
+        """The deterministic policy as an `nn.Module` obs -> action in the env's units (export, load_policy).
+        It may be a snapshot of the current weights: call it again after further updates."""
         raise NotImplementedError
 
     def state_dict(self) -> dict:
