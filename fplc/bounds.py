@@ -130,7 +130,7 @@ class Guarantee:
         }
 
     def describe(self, digits: int = 2) -> str:
-        value = _round_out(self.value, "down" if self.relation == "≥" else "up", digits)
+        value = round_out(self.value, "down" if self.relation == "≥" else "up", digits)
         return f"at least one of {{{', '.join(self.operands)}}} {self.relation} {value:.{digits}f}"
 
 
@@ -599,7 +599,7 @@ def _root(v: float, k: float) -> float:
     return v ** (1.0 / k)
 
 
-def _round_out(value: float, direction: str, digits: int) -> float:
+def round_out(value: float, direction: str, digits: int) -> float:
     """Round a bound to `digits` decimals without making it claim more than it does."""
     scale = 10**digits
     # A value within 1e-12 of a printed number is that number (0.5999999999999736 prints as 0.60): the bounds
@@ -862,6 +862,24 @@ def _maximise(f, a: float, b: float) -> float:
             d = lo + ratio * (hi - lo)
             fd = f(d)
     return best_v
+
+
+def proven_domain(spec) -> dict[str, tuple[float, float]]:
+    """The checker's proven interval of every defined fulfillment, per leaf: `analyse`'s `domain=` for a spec whose
+    fulfillments are computed from signals (what `fplc bound` passes by default).
+
+    Leaves with no definition, or whose proof gives nothing beyond [0, 1], are left out (they range over [0, 1]).
+    The box is the range proof's over-approximation: a bound taken from it is true of every input, but a witness
+    inside it is a fulfillment vector, not necessarily one that some signals produce.
+    """
+    out = {}
+    for info in spec.fulfillments.values():
+        if info.definition is None:
+            continue
+        lo, hi = max(0.0, float(info.interval[0])), min(1.0, float(info.interval[1]))
+        if (lo, hi) != (0.0, 1.0) and lo <= hi:
+            out.update({leaf: (lo, hi) for leaf in info.leaf_names})
+    return out
 
 
 def analyse(

@@ -109,3 +109,23 @@ def test_bound_refuses_repeated_levels_and_prints_every_digit_of_a_bad_one():
     assert run.returncode == 2 and "found 1.0000001" in run.stderr
     run = fplc("bound", PENDULUM, "--y", "0.9999999")
     assert run.returncode == 0 and run.stdout.startswith("if utility ≥ 0.9999999 then:")
+
+
+def test_check_env_prints_range_warnings_and_warnings_as_errors_counts_them(tmp_path):
+    pytest.importorskip("gymnasium")
+    path = tmp_path / "narrow.fpl"
+    path.write_text("signal obs[3] in [-1, 1]\nfulfillment up = ramp(obs[0], -1, 1)\nutility = up\n")
+    expected = (f"{path}: warning: signal 'obs' is declared in [-1, 1], narrower than Pendulum-v1's "
+                "(obs[2] ranges over [-8, 8]); values outside will be clipped\n")
+    run = fplc("check", str(path), "--env", "Pendulum-v1")
+    assert run.returncode == 0 and run.stderr == expected
+    assert run.stdout.endswith("; signals match Pendulum-v1\n")
+    assert fplc("check", str(path), "--env", "Pendulum-v1", "--warnings-as-errors").returncode == 1
+    payload = json.loads(fplc("check", str(path), "--env", "Pendulum-v1", "--json").stdout)
+    assert payload["ok"] is True and payload["env"]["warnings"] == [expected.split(": warning: ", 1)[1].rstrip("\n")]
+    strict = fplc("check", str(path), "--env", "Pendulum-v1", "--json", "--warnings-as-errors")
+    assert strict.returncode == 1 and json.loads(strict.stdout)["ok"] is False
+    # A spec whose ranges cover the env's gets no warning.
+    path.write_text("signal obs[3] in [-8, 8]\nfulfillment up = ramp(obs[0], -1, 1)\nutility = up\n")
+    run = fplc("check", str(path), "--env", "Pendulum-v1", "--warnings-as-errors")
+    assert run.returncode == 0 and run.stderr == ""

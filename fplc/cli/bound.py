@@ -98,9 +98,9 @@ def _exact(value: float) -> str:
 
 
 def _fmt(value: float, direction: str) -> str:
-    from ..bounds import _round_out
+    from ..bounds import round_out
 
-    return f"{_round_out(value, direction, 2):.2f}"
+    return f"{round_out(value, direction, 2):.2f}"
 
 
 def _leaf_text(b, domain=(0.0, 1.0)) -> str:
@@ -158,7 +158,7 @@ def _describe(spec, result, explain: bool) -> list[str]:
 
 
 def _explain(spec, result) -> list[str]:
-    from ..bounds import _round_out
+    from ..bounds import round_out
 
     lines = ["", "witnesses (this leaf at its bound, every other leaf where it helps the utility most):"]
     for leaf in spec.leaves:
@@ -172,7 +172,7 @@ def _explain(spec, result) -> list[str]:
             inputs = ", ".join(f"{k} = {v:.4f}" for k, v in w.leaves.items() if k == leaf or v != 1.0)
             rest = " (others 1)" if any(v == 1.0 for k, v in w.leaves.items() if k != leaf) else ""
             verdict = "tight: attained" if tight else "conservative: not attained"
-            shown = _round_out(value, "down" if side == "≥" else "up", 6)
+            shown = round_out(value, "down" if side == "≥" else "up", 6)
             lines.append(f"  {leaf} {side} {shown:.6f}: {inputs}{rest} → utility {w.utility:.6f}  ({verdict})")
     for g in result.guarantees:
         if not g.branches:

@@ -70,22 +70,27 @@ def check(
             spec, diagnostics = fplc.check_text(text, name)
         except SpecError as error:  # unreadable file
             spec, diagnostics, text, name = None, error.diagnostics, error.source, error.filename
-        problems = []
+        problems, env_warnings = [], []
         if spec is not None and env is not None:
             problems = _env_problems(spec, env)
-        has_errors = spec is None or bool(problems) or (werror and bool(diagnostics))
+            if not problems:
+                env_warnings = _env_warnings(spec, env)
+        # A declared range narrower than the env's is a warning like the spec's own: --warnings-as-errors counts it.
+        has_errors = spec is None or bool(problems) or (werror and bool(diagnostics or env_warnings))
         failed = failed or has_errors
         if as_json:
             entry = summary(spec) if spec is not None else {"file": name, "ok": False}
             entry["ok"] = not has_errors
             entry["diagnostics"] = [d.to_json(name) for d in diagnostics]
             if env is not None:
-                entry["env"] = {"id": env, "problems": problems}
+                entry["env"] = {"id": env, "problems": problems, "warnings": env_warnings}
             results.append(entry)
             continue
         render_diagnostics(diagnostics, text, name)
         for problem in problems:
             sys.stderr.write(f"{name}: error: {problem}\n")
+        for warning in env_warnings:
+            sys.stderr.write(f"{name}: warning: {warning}\n")
         if spec is not None and not problems:
             line = summary(spec)["text"]
             if env is not None:
@@ -105,3 +110,9 @@ def _env_problems(spec, env_id: str) -> list[str]:
     except ImportError as error:
         raise usage_error(f"--env needs the RL extra (pip install 'fplc[rl]'): {error}") from None
     return list(check_signals(spec, env_id))
+
+
+def _env_warnings(spec, env_id: str) -> list[str]:
+    from ..runtime.adapters import signal_range_warnings
+
+    return list(signal_range_warnings(spec, env_id))
