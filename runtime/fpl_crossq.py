@@ -29,20 +29,10 @@ Status (measured, Pendulum-v1, seed 0, one thread): this learner is NOT yet comp
 steps: width 512 −950; width 256 with policy_delay 2 or 1, Adam β1 0.9, or α_FV = 0: −920 to −1330 at 3k–4k.
 With `--no-fpl` and sb3-contrib's Pendulum settings (α₀ = 1, policy_delay 2, 100 warm-up steps) −1046 at 3k,
 where sb3-contrib's CrossQ reaches −170 at 2k–4k (docs/benchmarks.md), and fpl-sac on the same loop −150 at 4k.
-So the gap is in this CrossQ core, not in FPL; not yet isolated: the candidates left are the actor without
-BatchRenorm (both references renormalise it) and the RMS/L_FV loss without target networks.
-
-Departures from the paper/SBX besides the FPL parts:
-* Critic width: (256, 256) instead of the paper's (2048, 2048) (SBX and sb3-contrib default to 1024; the zoo's
-  Pendulum entry uses 256, and SBX notes that CrossQ "already works with a [256,256] critic"). Measured here
-  (`python -m fplc.runtime.fpl_crossq`-style timing, one thread, batch 256, Pendulum's shapes, on the shared
-  2-core CPU at load average ~5): 84 ms per update at width 256, 194 ms at 512, 449 ms at 1024, 1119 ms at
-  2048 (fpl-sac: 44 ms). Each doubling costs 2.3–2.5×; 2048 would mean hours per 30k-step run here.
-* The actor is fpl-sac's (no BatchRenorm in it; SBX and sb3-contrib also renormalise the actor by default).
-* Initial α 0.1 rather than 1, for a utility in [0, 1] (see fpl_sac); the loop's 1000 uniform warm-up steps
-  (SBX: 100 learning starts, sb3 zoo for MuJoCo 5k–10k); optional gradient-norm clipping (off).
-* Batch statistics use the biased variance in both the normalisation and the running average (as SBX/flax;
-  sb3-contrib uses the unbiased one).
+So the gap is in this CrossQ core (or its setting here), not in FPL. Ruled out on that --no-fpl setting: L_FV
+(α_FV = 0: −1278 at 3k) and the RMS loss (MSE instead: −1390 at 3k). Faster running statistics helped there
+(renorm_momentum 0.1: −460 at 3k) but not with FPL (−1050 at 4k; 0.3: −1194), so the default stays SBX's 0.01.
+Left to test: BatchRenorm in the actor (both references renormalise it; this one is fpl-sac's, per the issue).
 """
 
 from __future__ import annotations
