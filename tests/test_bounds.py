@@ -421,6 +421,46 @@ def test_cli_explain_and_need(two_leaves):
     assert run.returncode == 0 and run.stdout.startswith("a ≥ 0.5 needs utility ≥ ")
 
 
+def test_cli_starts_from_the_proven_ranges_of_defined_fulfillments(tmp_path):
+    # effort = 1 - 0.5·action² is proved to lie in [0.5, 1]: the utility level alone only gives 0.05.
+    path = tmp_path / "spec.fpl"
+    path.write_text("signal action in [-1, 1]\nsignal v in [0, 2]\nfulfillment effort = 1 - 0.5 * action^2\n"
+                    "fulfillment forward = ramp(v, 0, 2)\nutility = forward ∧^-1 effort\n")
+    spec = fplc.load(path)
+    assert fplc.bounds.proven_domain(spec) == {"effort": (0.5, 1.0)}
+    run = fplc_cli(str(path), "--y", "0.5")
+    assert run.returncode == 0, run.stderr
+    with_domain = fplc.bounds.analyse(spec, 0.5, domain={"effort": (0.5, 1.0)})
+    assert with_domain["effort"].min == 0.5 and with_domain["effort"].tight_min
+    assert run.stdout == ("if utility ≥ 0.5 then:\n  effort ≥ 0.50\n  forward ≥ 0.33\n")
+    payload = json.loads(fplc_cli(str(path), "--y", "0.5", "--json").stdout)
+    assert payload["leaves"]["effort"]["min"] == 0.5
+    assert payload["leaves"]["forward"]["min"] == pytest.approx(with_domain["forward"].min, rel=1e-12)
+    # --no-domain: every leaf over [0, 1], the numbers of spec.bound(y)
+    run = fplc_cli(str(path), "--y", "0.5", "--no-domain")
+    assert run.stdout == "if utility ≥ 0.5 then:\n  effort ≥ 0.33\n  forward ≥ 0.33\n"
+    payload = json.loads(fplc_cli(str(path), "--y", "0.5", "--json", "--no-domain").stdout)
+    assert payload == json.loads(json.dumps(spec.bound(0.5).to_json()))
+    explained = fplc_cli(str(path), "--y", "0.5", "--explain").stdout
+    assert "effort ≥ 0.500000: effort = 0.5000 (others 1)" in explained
+    assert "(tight: attained; from the definition: effort ∈ [0.5, 1])" in explained
+    assert "from the definition" not in fplc_cli(str(path), "--y", "0.5", "--explain", "--no-domain").stdout
+    # --need asks within the same ranges: effort ≥ 0.5 holds at every level
+    assert fplc_cli(str(path), "--need", "effort=0.5").stdout == "effort ≥ 0.5: holds at every utility level\n"
+    assert "needs utility ≥" in fplc_cli(str(path), "--need", "effort=0.5", "--no-domain").stdout
+
+
+def test_cli_leaves_out_definition_ranges_that_round_to_nothing(tmp_path):
+    # near = exp(-20·d) is proved ≥ 2e-9 and nothing more: "near ≥ 0.00" would be a line that says nothing.
+    path = tmp_path / "spec.fpl"
+    path.write_text("signal d in [0, 1]\nfulfillment near = exp(-20 * d)\nfulfillment b\nutility = near ∨ b\n")
+    spec = fplc.load(path)
+    assert 0.0 < fplc.bounds.proven_domain(spec)["near"][0] < 1e-8
+    run = fplc_cli(str(path), "--y", "0.5", "--explain")
+    assert run.returncode == 0, run.stderr
+    assert "near ≥" not in run.stdout and "near: no bound" in run.stdout
+
+
 @pytest.mark.parametrize(
     "args,message",
     [

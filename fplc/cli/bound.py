@@ -31,9 +31,13 @@ def bound(
         None, "--need", metavar="NAME=VALUE",
         help="The smallest utility level that guarantees NAME ≥ VALUE (also NAME<=VALUE); repeatable.",
     ),
+    no_domain: bool = typer.Option(
+        False, "--no-domain",
+        help="Let every fulfillment range over [0, 1], ignoring the ranges the checker proved for defined ones.",
+    ),
 ) -> None:
     """Guarantees of `utility ≥ y`: the least and greatest value every fulfillment can have."""
-    from ..bounds import analyse, need
+    from ..bounds import analyse, need, proven_domain
 
     if levels and len(levels) > 1:  # the last would silently win
         raise usage_error(f"--y is given {len(levels)} times ({', '.join(repr(v) for v in levels)}); give one level")
@@ -45,15 +49,17 @@ def bound(
         raise usage_error(f"--y must lie in (0, 1], found {y!r}")
     spec = load_spec(spec_path, show_warnings=False)
     questions = [q for text in needs or [] for q in _parse_need(spec, text)]
+    # What the range proof showed about defined fulfillments is known before any utility level: start from it.
+    domain = {} if no_domain else proven_domain(spec)
 
     payload: dict = {}
     lines: list[str] = []
     if y is not None:
-        result = analyse(spec, y)
+        result = analyse(spec, y, domain=domain)
         payload = result.to_json(witnesses=explain)
-        lines += _describe(spec, result, explain)
+        lines += _describe(spec, result, explain, domain)
     if questions:
-        answers = [need(spec, leaf, value, relation) for leaf, relation, value in questions]
+        answers = [need(spec, leaf, value, relation, domain=domain) for leaf, relation, value in questions]
         payload["need"] = [a.to_json() for a in answers]
         if lines:
             lines.append("")
@@ -103,8 +109,18 @@ def _fmt(value: float, direction: str) -> str:
     return f"{round_out(value, direction, 2):.2f}"
 
 
+def _shown(value: float, side: str, domain=(0.0, 1.0), digits: int = 2) -> bool:
+    """Whether a bound says something: beyond [0, 1]; one that only repeats the definition's range (`domain`) only
+    when it does at `digits` decimals (the range proof's `near ≥ 6.3e-10` is no guarantee worth a line)."""
+    from ..bounds import round_out
+
+    if side == "≥":
+        return value > 0.0 and (value > domain[0] or round_out(value, "down", digits) > 0.0)
+    return value < 1.0 and (value < domain[1] or round_out(value, "up", digits) < 1.0)
+
+
 def _leaf_text(b, domain=(0.0, 1.0)) -> str:
-    low, high = b.min > domain[0], b.max < domain[1]
+    low, high = _shown(b.min, "≥", domain), _shown(b.max, "≤", domain)
     lo = _fmt(b.min, "down") + ("" if b.tight_min else "*")
     hi = _fmt(b.max, "up") + ("" if b.tight_max else "*")
     if low and high:
@@ -128,7 +144,8 @@ def _wrap(items: list[str], indent: str = "  ") -> list[str]:
     return lines
 
 
-def _describe(spec, result, explain: bool) -> list[str]:
+def _describe(spec, result, explain: bool, domain=None) -> list[str]:
+    domain = domain or {}
     level = _exact(result.y)
     if not result.feasible:
         return [
@@ -137,7 +154,7 @@ def _describe(spec, result, explain: bool) -> list[str]:
         ]
     lines = [f"if utility ≥ {level} then:"]
     for info in spec.fulfillments.values():
-        lines += _wrap([_leaf_text(result.leaves[leaf]) for leaf in info.leaf_names])
+        lines += _wrap([_leaf_text(result.leaves[leaf], domain.get(leaf, (0.0, 1.0))) for leaf in info.leaf_names])
     for name, (lo, hi) in result.nodes.items():
         if name == "utility":
             continue
@@ -153,25 +170,29 @@ def _describe(spec, result, explain: bool) -> list[str]:
     if not result.tight:
         lines.append("  * conservative: sound, but no input was found that attains it")
     if explain:
-        lines += _explain(spec, result)
+        lines += _explain(spec, result, domain)
     return lines
 
 
-def _explain(spec, result) -> list[str]:
+def _explain(spec, result, domain) -> list[str]:
     from ..bounds import round_out
 
     lines = ["", "witnesses (this leaf at its bound, every other leaf where it helps the utility most):"]
     for leaf in spec.leaves:
         b = result.leaves[leaf]
+        dom = domain.get(leaf, (0.0, 1.0))
         for side, value, w, tight in (
             ("≥", b.min, b.witness_min, b.tight_min),
             ("≤", b.max, b.witness_max, b.tight_max),
         ):
-            if (side == "≥" and value <= 0.0) or (side == "≤" and value >= 1.0):
+            if not _shown(value, side, dom, 6):
                 continue
             inputs = ", ".join(f"{k} = {v:.4f}" for k, v in w.leaves.items() if k == leaf or v != 1.0)
             rest = " (others 1)" if any(v == 1.0 for k, v in w.leaves.items() if k != leaf) else ""
             verdict = "tight: attained" if tight else "conservative: not attained"
+            if value == (dom[0] if side == "≥" else dom[1]):  # the utility adds nothing to what the range proof gave
+                name = leaf.split("[")[0]
+                verdict += f"; from the definition: {name} ∈ [{_exact(dom[0])}, {_exact(dom[1])}]"
             shown = round_out(value, "down" if side == "≥" else "up", 6)
             lines.append(f"  {leaf} {side} {shown:.6f}: {inputs}{rest} → utility {w.utility:.6f}  ({verdict})")
     for g in result.guarantees:
