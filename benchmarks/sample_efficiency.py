@@ -70,6 +70,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     "fpl-sac-nofpl": {"algo": "fpl-sac", "no_fpl": True},
     "fpl-crossq": {"algo": "fpl-crossq"},
     "fpl-crossq-nofpl": {"algo": "fpl-crossq", "no_fpl": True},
+    # Warm-up: the fplc learners' 1,000 uniform steps against SB3's 100 on Pendulum (the zoo keeps SB3's default).
+    # Updates start after the first finished episode either way (FV_obs is known only then): step 200 on Pendulum.
+    "fpl-td3-start200": {"algo": "fpl-td3", "learning_starts": 200},
+    "fpl-sac-start200": {"algo": "fpl-sac", "learning_starts": 200},
 }
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k

@@ -164,6 +164,7 @@ class TwinRenormCritic(nn.Module):
 # ---------------------------------------------------------------------------------------------- the learner
 class Learner(LearnerBase):
     algo = "fpl-crossq"
+    extra_metrics = ("alpha", "entropy", "loss/alpha")
 
     def __init__(self, problem: Problem, config: Config):
         config.validate()

@@ -175,6 +175,7 @@ def actor_objective(actor: SquashedGaussianActor, critic: nn.Module, obs: torch.
 # ---------------------------------------------------------------------------------------------- the learner
 class Learner(LearnerBase):
     algo = "fpl-sac"
+    extra_metrics = ("alpha", "entropy", "loss/alpha")
 
     def __init__(self, problem: Problem, config: Config):
         config.validate()

@@ -194,6 +194,7 @@ def critic_head(problem: Problem, config) -> str:
 # ---------------------------------------------------------------------------------------------- the learner
 class Learner(LearnerBase):
     algo = "fpl-td3"
+    extra_metrics = ("fq/target_mean",)
 
     def __init__(self, problem: Problem, config: Config):
         config.validate()

@@ -146,6 +146,9 @@ class Learner:
     """Base class of the learners; the methods below are the whole interface the loop uses."""
 
     algo: ClassVar[str]  # the --algo value
+    # Scalar metrics of this learner's own, beyond the loop's fixed columns (loss/critic, utility, ...): the loop
+    # gives each a column of metrics.csv (and a TensorBoard tag), filled from `update`'s metrics.
+    extra_metrics: ClassVar[tuple[str, ...]] = ()
     config: LoopConfig
 
     def explore(self, obs: np.ndarray) -> np.ndarray:

@@ -498,6 +498,7 @@ class Trainer:
                 + [f"episode/fulfillment/{leaf}" for leaf in leaves]
                 + ["loss/critic", "loss/td", "loss/fv", "loss/actor", "utility", "fq/mean"]
                 + [f"fq_pi/{name}" for name in objectives]
+                + [name for name in self.learner.extra_metrics]
                 + ["eval/return", "eval/return_std", "eval/utility"]
                 + [f"eval/fulfillment/{leaf}" for leaf in leaves])
 
@@ -557,8 +558,9 @@ class Trainer:
                   "episode/utility": self.fns.utility(r_mean)}
         values.update({f"episode/fulfillment/{k}": v for k, v in self.last_fulfillment.items()})
         m = self.last_metrics
-        for name in ("loss/critic", "loss/td", "loss/fv", "loss/actor", "utility", "fq/mean"):
-            if name in m:
+        for name in ("loss/critic", "loss/td", "loss/fv", "loss/actor", "utility", "fq/mean",
+                     *self.learner.extra_metrics):
+            if isinstance(m.get(name), (int, float)):
                 values[name] = float(m[name])
         if "fq_pi" in m:
             objectives = ["reward"] if self.options.no_fpl else list(self.spec.leaves)

@@ -161,3 +161,56 @@ def test_config_tables_per_algo_and_env(tmp_path):
         training.resolve_config(spec, "Pendulum-v1", "bpg", extra)
     with pytest.raises(training.TrainError, match="--set polyak: polyak must be a number"):
         training.resolve_config(spec, "Pendulum-v1", "bpg", None, {"polyak": "fast"})
+
+
+NEW_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
+TINY = ["--set", "actor_hidden=16", "--set", "critic_hidden=32,32", "--set", "batch_size=32",
+        "--set", "learning_starts=200", "--set", "eval_episodes=1"]
+
+
+def _cli(*args):
+    from typer.testing import CliRunner
+
+    from fplc.cli import app
+
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+@pytest.mark.parametrize("algo", NEW_LEARNERS)
+def test_every_learner_trains_from_the_cli_and_resumes_exactly(tmp_path, algo):
+    code, output = _cli("train", SPEC, "--env", "Pendulum-v1", "--algo", algo, "--steps", 1000, "--out",
+                        tmp_path / "straight", "--eval-every", 500, "--quiet", *TINY)
+    assert code == 0, output
+    (straight,) = (tmp_path / "straight").iterdir()
+    table = list(csv.DictReader(open(straight / "metrics.csv", newline="")))
+    assert [r["step"] for r in table if r["phase"] == "eval"] == ["500", "1000"]
+    last = [r for r in table if r["phase"] == "train"][-1]
+    assert float(last["loss/critic"]) > 0 and 0 <= float(last["utility"]) <= 1
+    module = learner_api.learner_module(algo)
+    assert all(name in last and last[name] != "" for name in module.Learner.extra_metrics)
+    state = torch.load(straight / "checkpoint.pt", weights_only=True)
+    assert state["algo"] == algo and state["step"] == 1000
+
+    options = training.RunOptions(spec_path=str(SPEC), env_id="Pendulum-v1", steps=1000, seed=0,
+                                  out=str(tmp_path / "stopped"), eval_every=500, algo=algo)
+    config = training.resolve_config(SPEC, "Pendulum-v1", algo, None, training.parse_sets(TINY[1::2]))[0]
+    trainer = training.start(options, fplc.load(SPEC), config)
+
+    def stop(p):
+        if p.step >= 730:  # mid-episode, after updates began
+            trainer.request_stop()
+
+    assert trainer.run(stop, progress_every=0.0) == "interrupted"
+    resumed = training.resume(trainer.run_dir)
+    assert resumed.run() == "done"
+    reference = training.load_run(straight)
+    again = training.resume(straight, steps=1000)  # the straight run's learner, loaded back
+    for a, b in zip(again.learner.parameters(), resumed.learner.parameters()):
+        assert torch.equal(a, b)
+    again.close()
+    assert reference.options.algo == algo
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("time_s", "steps_per_s")} for r in rows]  # noqa: E731
+    assert strip(table) == strip(csv.DictReader(open(trainer.run_dir / "metrics.csv", newline="")))
+    code, output = _cli("rollout", straight, "--episodes", 1)
+    assert code == 0 and "utility" in output
