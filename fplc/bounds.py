@@ -34,6 +34,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from enum import Enum
 from types import MappingProxyType
 from typing import Iterable, Mapping, Sequence
 
@@ -58,6 +59,25 @@ _EXCLUDE_MARGIN = 1e-13
 _MAX_ROUNDS = 50
 # Disjunctive guarantees list what each alternative implies up to this many alternatives.
 _MAX_BRANCHES = 32
+
+
+class Relation(str, Enum):
+    """Which side of a value a guarantee puts a fulfillment on. A `str` whose value is the printed sign, so it
+    compares equal to "≥"/"≤", prints as one and goes into JSON as one (`need` also accepts the strings)."""
+
+    AT_LEAST = "≥"
+    AT_MOST = "≤"
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
+
+    @property
+    def rounding(self) -> str:
+        """The direction that rounds a bound of this relation without making it claim more: down for ≥."""
+        return "down" if self is Relation.AT_LEAST else "up"
 
 
 class Infeasible(Exception):
@@ -108,7 +128,7 @@ class LeafBound:
 
 @dataclass(frozen=True, slots=True)
 class Guarantee:
-    """`at least one of operands relation value` (relation "≥" or "≤"), from the node `node`.
+    """`at least one of operands relation value`, from the node `node`.
 
     `branches[i]` holds the leaf bounds (name -> (min, max)) that follow when alternative i is the one that
     holds, for the leaves where they are tighter than the overall bounds.
@@ -116,7 +136,7 @@ class Guarantee:
 
     node: str
     operands: tuple[str, ...]
-    relation: str
+    relation: Relation
     value: float
     branches: tuple[Mapping[str, tuple[float, float]], ...]
 
@@ -124,13 +144,13 @@ class Guarantee:
         return {
             "node": self.node,
             "at_least_one_of": list(self.operands),
-            "relation": self.relation,
+            "relation": self.relation.value,
             "value": self.value,
             "branches": [{k: {"min": lo, "max": hi} for k, (lo, hi) in b.items()} for b in self.branches],
         }
 
     def describe(self, digits: int = 2) -> str:
-        value = round_out(self.value, "down" if self.relation == "≥" else "up", digits)
+        value = round_out(self.value, self.relation.rounding, digits)
         return f"at least one of {{{', '.join(self.operands)}}} {self.relation} {value:.{digits}f}"
 
 
@@ -185,7 +205,7 @@ class BoundResult:
 
 @dataclass(frozen=True, slots=True)
 class NeedResult:
-    """The smallest utility level y that guarantees `leaf relation value` (relation "≥" or "≤").
+    """The smallest utility level y that guarantees `leaf relation value`.
 
     y is the largest utility any input violating the requirement can reach (the leaf at `value` included), plus
     the bounds' rounding margin ROUNDING, so utility ≥ y guarantees it — or, when `strict`, only utility > y does
@@ -197,7 +217,7 @@ class NeedResult:
     """
 
     leaf: str
-    relation: str
+    relation: Relation
     value: float
     y: float | None
     method: str
@@ -208,7 +228,7 @@ class NeedResult:
     def to_json(self) -> dict:
         return {
             "leaf": self.leaf,
-            "relation": self.relation,
+            "relation": self.relation.value,
             "value": self.value,
             "y": self.y,
             "method": self.method,
@@ -325,7 +345,7 @@ class _Graph:
             key = self._key(node)
             if key in memo:
                 continue
-            kids = _kids(node)
+            kids = node.children()
             if not expanded and kids:
                 stack.append((node, True))
                 stack.extend((kid, False) for kid in reversed(kids) if self._key(kid) not in memo)
@@ -566,16 +586,6 @@ def _nudged(t: float, direction: float) -> float:
     while abs(v - t) > _NUDGE:
         v = math.nextafter(v, t)
     return v
-
-
-def _kids(node) -> tuple:
-    if isinstance(node, ir.Mean):
-        return node.operands
-    if isinstance(node, (ir.Not, ir.Offset, ir.Emphasis)):
-        return (node.operand,)
-    if isinstance(node, ir.Let):
-        return (node.body,)
-    return ()
 
 
 def _offset(u: float, delta: float) -> float:
@@ -983,13 +993,13 @@ def _guarantees(analysis: _Analysis, box, y, req, rng) -> list[Guarantee]:
     for nid in reversed(graph.order):
         kind, kids = graph.kind[nid], graph.children[nid]
         if kind == "or" and len(kids) > 1 and req_lo[nid] > 0.0:
-            value, relation = req_lo[nid], "≥"
+            value, relation = req_lo[nid], Relation.AT_LEAST
             if any(lo[k] >= value for k in kids):
                 continue  # some operand is ≥ value whatever the input: nothing to say
             alive = [k for k in kids if hi[k] >= value - _COLLAPSE]
             extra = lambda k: {k: (value, INF)}  # noqa: E731
         elif kind == "and" and len(kids) > 1 and req_hi[nid] < 1.0:
-            value, relation = req_hi[nid], "≤"
+            value, relation = req_hi[nid], Relation.AT_MOST
             if any(hi[k] <= value for k in kids):
                 continue
             alive = [k for k in kids if lo[k] <= value + _COLLAPSE]
@@ -1023,7 +1033,7 @@ def _guarantees(analysis: _Analysis, box, y, req, rng) -> list[Guarantee]:
 
 
 # ============================================================================================== the inverse
-def need(spec, leaf: str, value: float, relation: str = "≥", domain=None) -> NeedResult:
+def need(spec, leaf: str, value: float, relation: Relation | str = Relation.AT_LEAST, domain=None) -> NeedResult:
     """The smallest utility level y such that `utility ≥ y` guarantees `leaf relation value` ("≥" or "≤").
 
     Not a search over y: the answer is the largest utility of an input that violates the requirement, because
@@ -1035,12 +1045,15 @@ def need(spec, leaf: str, value: float, relation: str = "≥", domain=None) -> N
     return need_formula(spec.utility, spec.leaves, leaf, value, relation, lets=spec.lets, domain=domain)
 
 
-def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain=None) -> NeedResult:
+def need_formula(utility, leaves, leaf, value, relation=Relation.AT_LEAST, lets=None, domain=None) -> NeedResult:
     """`need` on a bare formula (see `analyse_formula`)."""
     if leaf not in leaves:
         raise KeyError(leaf)
-    if relation not in ("≥", "≤"):
-        raise ValueError(f"relation must be ≥ or ≤, got {relation!r}")
+    try:
+        relation = Relation(relation)
+    except ValueError:
+        raise ValueError(f"relation must be ≥ or ≤, got {relation!r}") from None
+    at_least = relation is Relation.AT_LEAST
     value = float(value)
     i = list(leaves).index(leaf)
     analysis = _Analysis(utility, leaves, dict(lets or {}), dict(domain or {}))
@@ -1054,14 +1067,14 @@ def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain
         if not result.feasible:
             return None
         b = result.leaves[leaf]
-        return b.min if relation == "≥" else b.max
+        return b.min if at_least else b.max
 
-    if (relation == "≥" and value <= lo_dom) or (relation == "≤" and value >= hi_dom):
-        return NeedResult(leaf, relation, value, 0.0, "trivial", bound_at_y=lo_dom if relation == "≥" else hi_dom)
+    if (at_least and value <= lo_dom) or (not at_least and value >= hi_dom):
+        return NeedResult(leaf, relation, value, 0.0, "trivial", bound_at_y=lo_dom if at_least else hi_dom)
     # The inverse, directly: the best utility among inputs that violate the requirement (the leaf on the wrong
     # side of `value`, or at it). Any level above that forces the leaf across.
     region = list(analysis.domain)
-    region[i] = (lo_dom, min(value, hi_dom)) if relation == "≥" else (max(value, lo_dom), hi_dom)
+    region[i] = (lo_dom, min(value, hi_dom)) if at_least else (max(value, lo_dom), hi_dom)
     y, y_low, point = analysis.maximise(region)
     top, top_low, _ = analysis.maximise(analysis.domain)
     if y >= top_low - 1e-12:
@@ -1074,7 +1087,7 @@ def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain
     exact = not any(len(pol) == 2 for pol in analysis.polarity)
     # Flat: an input strictly inside the violating region reaches y, so y itself does not force the leaf.
     inside = list(point)
-    inside[i] = point[i] - 1e-7 if relation == "≥" else point[i] + 1e-7
+    inside[i] = point[i] - 1e-7 if at_least else point[i] + 1e-7
     strict = abs(point[i] - value) > 1e-7 or (
         region[i][0] <= inside[i] <= region[i][1] and analysis.graph.value(inside) >= y
     )
@@ -1087,7 +1100,7 @@ def need_formula(utility, leaves, leaf, value, relation="≥", lets=None, domain
     )
 
 
-def _holds(relation: str, value: float, tolerance: float = TOLERANCE):
-    if relation == "≥":
+def _holds(relation: Relation, value: float, tolerance: float = TOLERANCE):
+    if relation is Relation.AT_LEAST:
         return lambda b: b >= value - tolerance
     return lambda b: b <= value + tolerance

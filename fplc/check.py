@@ -289,7 +289,7 @@ class _Checker:
         key = id(node)
         if key not in self.depths:
             deepest, via = 0, None
-            for kid in _formula_children(node):
+            for kid in node.children():
                 d, v = self.depth(kid)
                 if d > deepest:
                     deepest, via = d, v
@@ -301,7 +301,7 @@ class _Checker:
         if levels <= MAX_FORMULA_DEPTH:
             return True
         inner = node.body if isinstance(node, ir.Let) else node
-        _, via = max((self.depth(k) for k in _formula_children(inner)), default=(0, None))
+        _, via = max((self.depth(k) for k in inner.children()), default=(0, None))
         self.d.error(
             "FPL003",
             span,
@@ -619,16 +619,6 @@ class _Checker:
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-def _formula_children(node) -> tuple:
-    if isinstance(node, ir.Mean):
-        return node.operands
-    if isinstance(node, ir.Let):
-        return (node.body,)
-    if isinstance(node, (ir.Not, ir.Offset, ir.Emphasis)):
-        return (node.operand,)
-    return ()
-
-
 def _span(expr) -> Span:
     return expr.span
 

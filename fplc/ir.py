@@ -7,18 +7,17 @@ The checker lowers the syntax tree (`fplc.ast`) into this form:
 * vector arguments of n-ary calls are flattened into their elements;
 * infix chains and calls are the same `Mean` node.
 
+Every node lists its sub-nodes with `children()` (in evaluation order; a leaf has none) and rebuilds itself
+with new ones with `map_children(fn)`: the one child traversal that `walk` and every pass use.
+
 Formula nodes (`FormulaIR`) evaluate to one fulfillment in [0, 1]. Real nodes (`RealIR`) carry their `size`:
 None for a scalar, n for a vector of n elements (vectors and scalars broadcast elementwise).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from typing import Union
-
-NEG_INF = -math.inf
-
 
 class _Shared:
     """Hashing for composite nodes, computed once per node.
@@ -42,6 +41,18 @@ class _Shared:
         return type(self), tuple(getattr(self, f.name) for f in _fields(type(self)))
 
 
+class _Atom:
+    """A node without sub-nodes."""
+
+    __slots__ = ()
+
+    def children(self) -> tuple:
+        return ()
+
+    def map_children(self, fn):
+        return self
+
+
 _FIELDS: dict[type, tuple] = {}
 
 
@@ -57,7 +68,7 @@ def _cache() -> object:
 
 # ---------------------------------------------------------------------------------------------- formulas
 @dataclass(frozen=True, slots=True)
-class Leaf:
+class Leaf(_Atom):
     """Fulfillment number `index` of `Spec.leaves` (named `name`, e.g. "speed[2]")."""
 
     index: int
@@ -65,7 +76,7 @@ class Leaf:
 
 
 @dataclass(frozen=True, slots=True)
-class Const:
+class Const(_Atom):
     value: float
 
 
@@ -78,11 +89,23 @@ class Mean(_Shared):
     operands: tuple["FormulaIR", ...]
     _hash: int | None = _cache()
 
+    def children(self) -> tuple:
+        return self.operands
+
+    def map_children(self, fn):
+        return Mean(self.kind, self.p, tuple(fn(x) for x in self.operands))
+
 
 @dataclass(frozen=True, slots=True)
 class Not(_Shared):
     operand: "FormulaIR"
     _hash: int | None = _cache()
+
+    def children(self) -> tuple:
+        return (self.operand,)
+
+    def map_children(self, fn):
+        return Not(fn(self.operand))
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +116,12 @@ class Offset(_Shared):
     delta: float
     _hash: int | None = _cache()
 
+    def children(self) -> tuple:
+        return (self.operand,)
+
+    def map_children(self, fn):
+        return Offset(fn(self.operand), self.delta)
+
 
 @dataclass(frozen=True, slots=True)
 class Emphasis(_Shared):
@@ -101,6 +130,12 @@ class Emphasis(_Shared):
     operand: "FormulaIR"
     k: float
     _hash: int | None = _cache()
+
+    def children(self) -> tuple:
+        return (self.operand,)
+
+    def map_children(self, fn):
+        return Emphasis(fn(self.operand), self.k)
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,19 +146,25 @@ class Let(_Shared):
     body: "FormulaIR"
     _hash: int | None = _cache()
 
+    def children(self) -> tuple:
+        return (self.body,)
+
+    def map_children(self, fn):
+        return Let(self.name, fn(self.body))
+
 
 FormulaIR = Union[Leaf, Const, Mean, Not, Offset, Emphasis, Let]
 
 
 # ---------------------------------------------------------------------------------------------- real expressions
 @dataclass(frozen=True, slots=True)
-class Num:
+class Num(_Atom):
     value: float
     size: None = None
 
 
 @dataclass(frozen=True, slots=True)
-class Signal:
+class Signal(_Atom):
     """A whole signal: a scalar (size None) or a vector of `size` elements."""
 
     name: str
@@ -131,7 +172,7 @@ class Signal:
 
 
 @dataclass(frozen=True, slots=True)
-class SignalElement:
+class SignalElement(_Atom):
     name: str
     index: int
     size: None = None
@@ -144,6 +185,12 @@ class Unary(_Shared):
     size: int | None
     _hash: int | None = _cache()
 
+    def children(self) -> tuple:
+        return (self.operand,)
+
+    def map_children(self, fn):
+        return Unary(self.op, fn(self.operand), self.size)
+
 
 @dataclass(frozen=True, slots=True)
 class Binary(_Shared):
@@ -152,6 +199,12 @@ class Binary(_Shared):
     right: "RealIR"
     size: int | None
     _hash: int | None = _cache()
+
+    def children(self) -> tuple:
+        return (self.left, self.right)
+
+    def map_children(self, fn):
+        return Binary(self.op, fn(self.left), fn(self.right), self.size)
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,6 +216,12 @@ class Call(_Shared):
     size: int | None
     _hash: int | None = _cache()
 
+    def children(self) -> tuple:
+        return self.args
+
+    def map_children(self, fn):
+        return Call(self.func, tuple(fn(x) for x in self.args), self.size)
+
 
 RealIR = Union[Num, Signal, SignalElement, Unary, Binary, Call]
 
@@ -173,18 +232,7 @@ def walk(node):
     while stack:
         current = stack.pop()
         yield current
-        if isinstance(current, Mean):
-            stack.extend(reversed(current.operands))
-        elif isinstance(current, (Not, Offset, Emphasis)):
-            stack.append(current.operand)
-        elif isinstance(current, Let):
-            stack.append(current.body)
-        elif isinstance(current, Unary):
-            stack.append(current.operand)
-        elif isinstance(current, Binary):
-            stack.extend((current.right, current.left))
-        elif isinstance(current, Call):
-            stack.extend(reversed(current.args))
+        stack.extend(reversed(current.children()))
 
 
 # A dataclass that compares by value generates its own (uncached) __hash__ over the inherited one; put the
