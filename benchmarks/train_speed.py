@@ -29,8 +29,8 @@ Learners:
   counts the multiply-adds of one BPG update from the network sizes, and reports the limit they imply (matmul
   rate / multiply-adds per update = seed-steps per second if an update were nothing but its products) and each
   learner's fraction of it; and it times one critic layer forward + backward for K = 8 written three ways
-  (baddbmm on (K, in, out) weights, baddbmm on transposed (K, out, in) weights, vmap of F.linear), which is how
-  runtime/batched.py's layout was chosen. Written to benchmarks/results/train_speed_batched.json.
+  (baddbmm on (K, in, out) weights, baddbmm on transposed (K, out, in) weights, vmap of F.linear; gradients made
+  contiguous, as the fused Adam step needs them), which is how runtime/batched.py's layout was chosen. Written to benchmarks/results/train_speed_batched.json.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/train_speed.py --batched --envs Pendulum-v1 --steps 300
 
@@ -157,7 +157,8 @@ def layer_layouts(k: int = 8, repeats: int = 30) -> dict[str, float]:
     out = {}
     for name, (forward, weight) in ways.items():
         def once():
-            torch.autograd.grad(forward(), (x, weight, b), grad)
+            # contiguous: what the fused Adam step needs (a no-op for the (K, in, out) layout)
+            [g.contiguous() for g in torch.autograd.grad(forward(), (x, weight, b), grad)]
         for _ in range(5):
             once()
         start = time.process_time()
@@ -167,36 +168,61 @@ def layer_layouts(k: int = 8, repeats: int = 30) -> dict[str, float]:
     return out
 
 
-def compile_cost(k: int, updates: int) -> dict:
-    """torch.compile of the stacked update (StackedBPG(compile=True)) against eager, K seeds, Pendulum's sizes, on
-    fixed random batches: the compile time (CPU-seconds of this process *and its children* — inductor compiles
-    its C++ in worker processes — and wall seconds, for the first 3 updates) and the steady CPU ms per update of
-    each, measured interleaved in blocks of 20 updates."""
+def pendulum_learners(k: int):
+    """K fresh Pendulum BPG learners (the spec's hyperparameters, seeds 0..K-1) and a fixed random batch each."""
     import numpy as np
     import torch
 
     import fplc
-    from fplc.runtime import batched, bpg
+    from fplc.runtime import bpg, train
     from fplc.runtime.learner import Problem
 
-    config, _ = __import__("fplc.runtime.train", fromlist=["load_config"]).load_config(SPECS["Pendulum-v1"],
-                                                                                         "Pendulum-v1")
+    config, _ = train.load_config(SPECS["Pendulum-v1"], "Pendulum-v1")
     utility = fplc.load(SPECS["Pendulum-v1"]).compile("torch").utility
-
-    def stack(compile: bool):
-        learners = []
-        for seed in range(k):
-            torch.manual_seed(seed)
-            learners.append(bpg.Learner(Problem(3, 1, 2, np.array([-2.0]), np.array([2.0]), utility, False, seed),
-                                        config))
-        return batched.StackedBPG(learners, compile=compile)
-
+    learners = []
+    for seed in range(k):
+        torch.manual_seed(seed)
+        learners.append(bpg.Learner(Problem(3, 1, 2, np.array([-2.0]), np.array([2.0]), utility, False, seed), config))
     gen = torch.Generator().manual_seed(0)
     size = config.batch_size
     batches = {i: {"obs": torch.randn(size, 3, generator=gen), "action": torch.rand(size, 1, generator=gen) * 2 - 1,
                    "reward": torch.rand(size, 2, generator=gen), "next_obs": torch.randn(size, 3, generator=gen),
                    "terminated": torch.zeros(size, 1), "fv": torch.rand(size, 2, generator=gen)} for i in range(k)}
+    return learners, batches
 
+
+def pendulum_stack(k: int, compile: bool = False):
+    from fplc.runtime import batched
+
+    learners, batches = pendulum_learners(k)
+    return batched.StackedBPG(learners, compile=compile), batches
+
+
+def update_times(ks: list[int], updates: int) -> dict[str, float]:
+    """CPU ms of the update alone, no env: `bpg.update` of one seed, and the stacked update of K seeds (per
+    update, all K), interleaved in blocks of 10 updates, medians."""
+    stacks = {f"bpg_k{k}": pendulum_stack(k) for k in ks}
+    (single,), batch = pendulum_learners(1)
+    runs = {"bpg": lambda: single.update(batch[0]), **{name: (lambda s=s, b=b: s.update(b))
+                                                     for name, (s, b) in stacks.items()}}
+    times = {name: [] for name in runs}
+    for name, run in runs.items():
+        for _ in range(3):
+            run()
+    for _ in range(max(1, updates // 10)):
+        for name, run in runs.items():
+            start = time.process_time()
+            for _ in range(10):
+                run()
+            times[name].append((time.process_time() - start) / 10 * 1000)
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
+def compile_cost(k: int, updates: int) -> dict:
+    """torch.compile of the stacked update (StackedBPG(compile=True)) against eager, K seeds, Pendulum's sizes, on
+    fixed random batches: the compile time (CPU-seconds of this process *and its children* — inductor compiles
+    its C++ in worker processes — and wall seconds, for the first 3 updates) and the steady CPU ms per update of
+    each, measured interleaved in blocks of 20 updates."""
     def cpu() -> float:
         t = os.times()
         return t.user + t.system + t.children_user + t.children_system
@@ -204,7 +230,7 @@ def compile_cost(k: int, updates: int) -> dict:
     out = {}
     stacks = {}
     for name, flag in (("eager", False), ("compiled", True)):
-        stacks[name] = stack(flag)
+        stacks[name], batches = pendulum_stack(k, flag)
         c, w = cpu(), time.perf_counter()
         for _ in range(3):
             stacks[name].update(batches)
@@ -377,6 +403,7 @@ def main() -> None:
             if macs is not None:
                 results[env_id]["macs_per_update"] = macs
     if args.batched:
+        limit["update_only_cpu_ms"] = update_times(BATCH_SIZES, args.steps)
         limit["matmul_macs_per_cpu_s_after"] = matmul_rate()
         rate = (limit["matmul_macs_per_cpu_s_before"] + limit["matmul_macs_per_cpu_s_after"]) / 2
         limit["matmul_macs_per_cpu_s"] = rate
@@ -417,6 +444,9 @@ def main() -> None:
         print(f"\nmatmul {limit['matmul_macs_per_cpu_s'] / 1e9:.1f} GMAC per CPU-s (before {limit['matmul_macs_per_cpu_s_before'] / 1e9:.1f}, "
               f"after {limit['matmul_macs_per_cpu_s_after'] / 1e9:.1f}); one 400→300 layer fwd+bwd, K = 8: "
               + ", ".join(f"{name} {ms:.2f} ms" for name, ms in limit["layer_layouts_ms_k8"].items()))
+        print("update alone (no env), CPU ms: " + ", ".join(
+            f"{name} {ms:.2f} ({ms / int(name.removeprefix('bpg_k') or 1) if name != 'bpg' else ms:.2f} per seed)"
+            for name, ms in limit["update_only_cpu_ms"].items()))
         for env_id, result in results.items():
             print(f"{env_id}: {result['macs_per_update'] / 1e6:.1f} M MAC per update, limit "
                   f"{result['limit_seed_steps_per_cpu_s']:.0f} seed-steps per CPU-s")

@@ -80,10 +80,10 @@ def parse_seeds(text: str) -> list[int]:
 def stacked_mlp(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
     """`bpg.mlp_forward` for K seeds: params [W0ᵀ, b0, W1ᵀ, b1, ...] with Wᵀ (K, in, out), b (K, out); x (K, B, in).
 
-    The weights are stored transposed (as x @ Wᵀ reads them): the batched product then reads both operands in
-    order, and the weight gradient comes out contiguous (with (K, out, in) weights it came out transposed and
-    had to be copied for Adam; this layout measured ≈ 25 % faster on the forward product, benchmarks/train_speed.py
-    --layers)."""
+    The weights are stored transposed (as x @ Wᵀ reads them): the batched product reads both operands in order,
+    and the weight gradient comes out contiguous, as the fused Adam kernel needs it (with (K, out, in) weights it
+    came out transposed and was copied on every update). `vmap` of `F.linear` measured slower than either
+    (benchmarks/train_speed.py --batched, "layer layouts")."""
     layers = len(params) // 2
     for i in range(layers):
         x = torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i])
