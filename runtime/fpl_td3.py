@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .bpg import mlp, mlp_forward, rms_per_objective, soft_update
+from .bpg import Critic, mlp, mlp_forward, rms_per_objective, soft_update
 from .learner import Learner as LearnerBase
 from .learner import LoopConfig, Problem
 
@@ -95,18 +95,7 @@ def validate_fpl_fields(config) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- networks
-class FQCritic(nn.Module):
-    """FQ(s, a): one network, one output per objective, sigmoid or linear head."""
-
-    def __init__(self, obs_dim: int, act_dim: int, n_objectives: int, hidden: tuple[int, ...], head: str):
-        super().__init__()
-        self.net = mlp([obs_dim + act_dim, *hidden, n_objectives])
-        self.linears = [m for m in self.net if isinstance(m, nn.Linear)]
-        self.head = head
-
-    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        out = mlp_forward(self.linears, torch.cat([obs, action], dim=-1))
-        return torch.sigmoid(out) if self.head == "sigmoid" else out
+FQCritic = Critic  # BPG's FQ critic (one network, n outputs, sigmoid or linear head), as each twin
 
 
 class TwinCritic(nn.Module):
