@@ -476,6 +476,8 @@ def start_batch(options: RunOptions, seeds: list[int], spec, config=None, compil
     except BaseException:
         for t in trainers:
             t.close()
+        if not any(folder.iterdir()):  # the first seed failed its checks: leave nothing behind, as `start` does
+            folder.rmdir()
         raise
     return BatchedTrainer(trainers, folder, rngs, compile=compile)
 

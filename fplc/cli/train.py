@@ -263,6 +263,8 @@ def _train_batch(spec_path, env, algo, steps, seed, seeds, partial, out_dir, res
         raise usage_error("--seeds starts a new batch; resume one with `fplc train --resume BATCH_FOLDER`")
     if partial and resume is None:
         raise usage_error("--partial goes with --resume BATCH_FOLDER")
+    if wandb:
+        raise usage_error("--wandb logs one run per process; a batch of seeds can write --tensorboard events")
     if seeds is not None:
         try:
             seed_list = batched.parse_seeds(seeds)
