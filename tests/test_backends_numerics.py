@@ -497,3 +497,61 @@ def test_numpy_backend_imports_no_other_framework():
             "print([m for m in ('torch', 'jax') if m in sys.modules])\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split("\n")[:2] == ["0.5", "[]"]
+
+
+# ---------------------------------------------------------------------------------------------- one row
+# A reward wrapper calls `fulfillments` and `utility` on one row per env step; numpy's runtime skips the blocking,
+# masks and broadcasts there. Those paths must give the values of the same row inside a batch: exact zeros, ones
+# and NaN exactly, the rest to the last digits (numpy's arithmetic on 0-d values is its scalar code, which can
+# differ from its array loops by an ulp; that was so before the one-row paths too).
+def _same(a, b, exact=True):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape
+    if exact:
+        np.testing.assert_array_equal(a, b)  # NaN where NaN
+        assert (np.signbit(a) == np.signbit(b)).all()
+    else:  # an ulp of 1 under a ¬ is 1e-16 next to 0: an absolute slack too
+        tol = 1e-14 if a.dtype == np.float64 else 1e-6
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
+
+
+@settings(max_examples=80, deadline=None, database=None)
+@given(random_specs(), st.integers(0, 2**32 - 1), st.sampled_from([np.float64, np.float32]))
+def test_one_row_gives_the_values_of_that_row_in_a_batch(random_spec, seed, dtype):
+    spec = fplc.loads(random_spec.text)
+    compiled = spec.compile("numpy")
+    rng = np.random.default_rng(seed)
+    edges = [0.0, -0.0, 1.0, 0.5, 1e-30, 5e-324, 1e-300, 1 - 1e-16, np.nan, 1.5, -0.25]
+    F = rng.choice(np.array(edges), size=(12, len(spec.leaves)))
+    F[:4] = rng.uniform(size=(4, len(spec.leaves)))
+    F = F.astype(dtype)
+    whole, nodes = compiled.utility(F), compiled.nodes(F)
+    for i in range(len(F)):
+        _same(compiled.utility(F[i]), whole[i], exact=False)
+        for name, value in compiled.nodes(F[i]).items():
+            _same(value, nodes[name][i], exact=False)
+
+
+def test_fulfillments_of_one_row_at_the_edges():
+    # NaN and -inf are 0 (not fulfilled), +inf is 1, -0.0 becomes +0, in one row as in a batch, and as the
+    # reference interpreter says.
+    spec = fplc.loads("signal x in [0, 1]\nsignal v[2] in [-1, 1]\nfulfillment given\n"
+                      "fulfillment a = ramp(x, 0, 0.5)\nfulfillment b = 1 - abs(v[0])\n"
+                      "fulfillment c = x * ramp(v[1], -1, 1)\nfulfillment d[2] = min(1, max(0, v))\n"
+                      "fulfillment s = sqrt(x)\nfulfillment l = log(1 + x) / log(2)\n"
+                      "utility = a ∧^0 b ∧^0 c ∧^0 ∧^0(d) ∧^0 s ∧^0 l ∧^0 given")
+    compiled = spec.compile("numpy")
+    values = np.array([0.0, -0.0, 1.0, 0.25, 2.0, -3.0, np.nan, np.inf, -np.inf])
+    rows = np.array(list(itertools.product(values, repeat=3)))
+    for dtype in (np.float64, np.float32):
+        signals = {"x": rows[:, 0].astype(dtype), "v": rows[:, 1:].astype(dtype),
+                   "given": np.resize(values[~np.isnan(values)], len(rows)).astype(dtype)}  # NaN given stays NaN
+        batch = compiled.fulfillments(signals)
+        assert batch.dtype == dtype and not np.signbit(batch).any() and ((batch >= 0) & (batch <= 1)).all()
+        for i in range(0, len(rows), 7):
+            _same(compiled.fulfillments({k: v[i] for k, v in signals.items()}), batch[i])
+        with np.errstate(all="ignore"):
+            expected = spec.evaluate(signals={k: signals[k].astype(np.float64) for k in ("x", "v")},
+                                     fulfillments={"given": signals["given"].astype(np.float64)})["fulfillments"]
+        np.testing.assert_allclose(batch, np.stack([expected[leaf] for leaf in spec.leaves], -1),
+                                   rtol=1e-6 if dtype == np.float32 else 1e-12)

@@ -5,16 +5,31 @@ import functools as _functools
 
 import numpy as np
 
+# The ufunc that np.clip ends in, called directly: np.clip's Python layers (fromnumeric, the method, the
+# dispatch in _methods) cost 2 µs a call, four times the clip itself on one row. Same values, bit for bit.
+try:
+    from numpy._core.umath import clip as _clip  # numpy 2
+except ImportError:  # pragma: no cover
+    try:
+        from numpy.core.umath import clip as _clip  # numpy 1.17+
+    except ImportError:
+        _clip = np.clip
+
+# Per-call costs matter as much as per-element ones: a wrapper calls `fulfillments` and `utility` on one row per
+# env step, where each numpy call costs ~0.5-3 µs whatever the size. The small-batch paths below avoid calls
+# that only matter for large arrays (blocking, broadcasts, nan_to_num), with the same values.
+
 
 def _leaves(F, n):
     """The fulfillment array (..., n), clamped into [0, 1]; NaN stays NaN."""
-    F = np.asarray(F)
+    if type(F) is not np.ndarray:
+        F = np.asarray(F)
     if F.dtype.kind != "f":
         F = F.astype(np.float64)
     if F.shape[-1:] != (n,):
         raise ValueError(f"expected fulfillments of shape (..., {n}), got {F.shape}")
     if F.size and not _in_unit_cube(F):
-        F = np.clip(F, 0.0, 1.0)  # keeps NaN, and -0.0: only a sum of powers minds that, and _and_pow repairs it
+        F = _clip(F, 0.0, 1.0)  # keeps NaN, and -0.0: only a sum of powers minds that, and _and_pow repairs it
     return F
 
 
@@ -26,9 +41,12 @@ def _in_unit_cube(F):
     # One read-only pass instead of a clip that writes a copy. Read as unsigned integers, the floats +0 … 1 are
     # exactly the bit patterns 0 … bits(1.0); negative numbers (-0.0 included) and NaN lie above, so a single
     # integer maximum tests the whole range.
-    if F.dtype not in _ONE_BITS:
+    bits = _ONE_BITS.get(F.dtype)
+    if bits is None:
         return bool(F.min() >= 0.0 and F.max() <= 1.0)
-    unsigned, one = _ONE_BITS[F.dtype]
+    unsigned, one = bits
+    if F.size <= 64:  # a few rows: Python's max over the integers costs less than a numpy reduction's set-up
+        return max(F.view(unsigned).ravel().tolist()) <= one
     return bool(F.view(unsigned).max() <= one)
 
 
@@ -40,9 +58,11 @@ def _by_blocks(rows_function, F):
     blocks of about a mebibyte of F the operands and temporaries stay in the cache (2-2.5x faster on the
     benchmarks in docs/performance.md). Every operation is row-wise, so blocks give the same values.
     """
+    if F.ndim < 2 or F.size < 1 << 14:  # one row, or far below the smallest block (4096 rows) twice
+        return rows_function(F)
     block = _block_rows(F)
     batch = F.shape[:-1]
-    if F.ndim < 2 or F.size < 2 * block * F.shape[-1]:
+    if F.size < 2 * block * F.shape[-1]:
         return rows_function(F)
     rows = F.reshape(-1, F.shape[-1])
     total = rows.shape[0]
@@ -114,7 +134,17 @@ def _geometric_mean(xs):
         else:
             product = product * x
     mean = np.sqrt(product) if len(xs) == 2 else product ** (1.0 / len(xs))
-    return _repair(mean, ~(product >= np.finfo(product.dtype).tiny), xs, 0.0)
+    return _repair(mean, ~(product >= _tiny(product)), xs, 0.0)
+
+
+_TINY = {np.dtype(t): np.finfo(t).tiny for t in (np.float16, np.float32, np.float64)}
+
+
+def _tiny(x):
+    """The smallest normal number of x's dtype (np.finfo, which costs a dict look-up and more per call)."""
+    dtype = x.dtype
+    tiny = _TINY.get(dtype)
+    return tiny if tiny is not None else np.finfo(dtype).tiny
 
 
 def _repair(mean, suspect, xs, p):
@@ -123,6 +153,12 @@ def _repair(mean, suspect, xs, p):
     batch with a few zeros costs a few rows' work, not the batch's."""
     if not suspect.any():
         return mean
+    if not suspect.ndim:  # one row (every operand 0-d): the values below without the masks and broadcasts
+        m = _functools.reduce(np.minimum, xs)  # NaN if an operand is
+        if not m > 0:
+            return np.array(0.0 if m == 0 else np.nan, dtype=mean.dtype)
+        # On arrays of one element, as below: numpy's scalar arithmetic can differ from its array loops by an ulp.
+        return np.array(_scaled_mean([np.reshape(x, 1) for x in xs], p)[0], dtype=mean.dtype)
     if not (isinstance(mean, np.ndarray) and mean.ndim and mean.flags.writeable):
         mean = np.array(mean)  # a scalar (no batch dimensions); otherwise mean is a fresh array of our own
     where = np.nonzero(suspect) if suspect.ndim else suspect  # once, rather than a scan of the mask per operand
@@ -203,17 +239,21 @@ def _signal(signals, name, size):
 def _given(signals, name, size):
     if name not in signals:
         raise KeyError(f"fulfillment `{name}` is supplied by the caller; pass its value under `{name}`")
-    value = _nonnegative_zero(np.clip(_signal(signals, name, size), 0.0, 1.0))
+    value = _nonnegative_zero(_clip(_signal(signals, name, size), 0.0, 1.0))
     return value if size is not None else value[..., None]
 
 
 def _computed(value):
-    # A definition is NaN only for signals outside their declared ranges: it counts as not fulfilled.
-    return _nonnegative_zero(np.clip(np.nan_to_num(value, nan=0.0), 0.0, 1.0))
+    # A definition is NaN only for signals outside their declared ranges: it counts as not fulfilled. fmax
+    # (which returns the number where one operand is NaN) maps NaN and -inf to 0, minimum +inf to 1: the values of
+    # nan_to_num and a clip, in two ufunc calls where nan_to_num alone costs 12 µs on one row.
+    return _nonnegative_zero(np.minimum(np.fmax(value, 0.0), 1.0))  # fmax(-0.0, 0) may be -0.0: made +0
 
 
 def _column(value, width):
     """A scalar per batch entry as a (..., width) block (a scalar definition fills every element)."""
+    if width == 1:
+        return value[..., None]  # a view; np.broadcast_to costs 3.5 µs
     return np.broadcast_to(value[..., None], value.shape + (width,))
 
 
@@ -222,6 +262,10 @@ def _constant(value, width):
 
 
 def _join(blocks):
+    if all(type(b) is np.ndarray for b in blocks):  # no constants: concatenate, broadcasting only if needed
+        batch = blocks[0].shape[:-1]
+        if all(b.shape[:-1] == batch for b in blocks) and len({b.dtype for b in blocks}) == 1:
+            return np.concatenate(blocks, axis=-1)
     arrays = [b for b in blocks if not isinstance(b, tuple)]
     batch = np.broadcast_shapes(*(b.shape[:-1] for b in arrays))
     dtype = np.result_type(*arrays) if arrays else np.float64
@@ -238,7 +282,7 @@ def _maximum(a, b):
 
 
 def _ramp(x, lo, hi):
-    return np.clip((x - lo) / (hi - lo), 0.0, 1.0)
+    return _clip((x - lo) / (hi - lo), 0.0, 1.0)
 
 
 def _bump(x, center, width):
