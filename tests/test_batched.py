@@ -214,5 +214,10 @@ def test_batched_run_writes_ordinary_run_directories_that_resume_alone_or_togeth
     (["--seeds", "0-3", "--seed", "1"], "not both"), (["--seeds", "0-1", "--algo", "fpl-sac"], "bpg only"),
     (["--partial"], "goes with --resume")])
 def test_bad_seeds_are_usage_errors(args, message):
-    result = fplc_cli("train", str(SPEC), "--env", "Pendulum-v1", *args, "--out", "/nonexistent/never")
-    assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
+    from typer.testing import CliRunner
+
+    from fplc.cli import app
+
+    result = CliRunner().invoke(app, ["train", str(SPEC), "--env", "Pendulum-v1", *args, "--out", "/nonexistent/x"])
+    assert result.exit_code == 2 and message in result.stderr, result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)  # a message, not a traceback
