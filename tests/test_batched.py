@@ -188,6 +188,9 @@ def test_batched_run_writes_ordinary_run_directories_that_resume_alone_or_togeth
         header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
         assert "loss/critic" in header and "eval/fulfillment/angle" in header
         assert [r["step"] for r in csv_rows(run) if r["phase"] == "eval"] == ["200", "300"]
+    # rolled out like any run
+    (report,) = training.rollout(runs[0], episodes=1)
+    assert report.steps == 200 and 0 <= report.utility <= 1
     # one seed alone, with the single-seed command
     result = fplc_cli("train", "--resume", str(runs[1]), "--steps", "400", "--quiet")
     assert result.returncode == 0, result.stderr
