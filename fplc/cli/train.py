@@ -127,7 +127,8 @@ def train(
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of every random stream; same seed, same run "
                                        "(same machine, threads and library versions).  [default: 0]"),
     out_dir: Path = typer.Option(Path("runs"), "--out", help="Where run directories are created."),
-    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory (or every seed of a --seeds batch folder)."),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="Continue the run in this directory (or every "
+                                          "seed of a --seeds batch folder)."),
     eval_every: Optional[int] = typer.Option(None, "--eval-every", help="Evaluate (deterministic episodes) every "
                                              "N steps; 0: only at the end.  [default: 1000]"),
     checkpoint_every: Optional[int] = typer.Option(None, "--checkpoint-every", help="Checkpoint every N env "
