@@ -81,13 +81,11 @@ def random_spec(rng) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- inputs
-def polarity(spec) -> list[set[int]]:
-    """Signs with which each leaf reaches the utility (the analysis's own notion, recomputed here)."""
-    from fplc.bounds import _Graph
+def polarity(spec) -> list[frozenset[int]]:
+    """Signs with which each leaf reaches the utility (the analysis's own notion, through its public API)."""
+    from fplc.bounds import leaf_polarities
 
-    graph = _Graph([spec.utility], len(spec.leaves))
-    pol = graph.polarities()
-    return [pol[graph.leaf_node[i]] if i in graph.leaf_node else set() for i in range(len(spec.leaves))]
+    return list(leaf_polarities(spec))
 
 
 def draw_inputs(rng, spec, result, count: int) -> np.ndarray:

@@ -16,9 +16,9 @@ from pathlib import Path
 
 from .diagnostics import Diagnostic, SpecError
 from .spec import FulfillmentInfo, SignalInfo, Spec
+from .version import __version__
 
 __all__ = ["load", "loads", "load_policy", "check_text", "read_source", "decode_source", "MAX_SOURCE_BYTES", "Spec", "SpecError", "Diagnostic", "SignalInfo", "FulfillmentInfo"]
-__version__ = "0.1.0"
 
 
 # Specs are a few kilobytes; a file (or a string) larger than this is refused with FPL002 before it is parsed,

@@ -29,9 +29,6 @@ class Span:
         return Span(first.line, first.column, last.end_line, last.end_column)
 
 
-NOWHERE = Span(0, 0, 0, 0)
-
-
 # ---------------------------------------------------------------------------------------------- real expressions
 @dataclass(frozen=True, slots=True)
 class Number:

@@ -874,6 +874,16 @@ def _maximise(f, a: float, b: float) -> float:
     return best_v
 
 
+def leaf_polarities(spec) -> tuple[frozenset[int], ...]:
+    """Per leaf of `spec` (in `spec.leaves` order), the signs with which it reaches the utility: {1} only
+    positively, {-1} only under ¬ (an odd number of them), both for a leaf used both ways (whose bounds the
+    refinement searches for), none for a leaf the utility does not use."""
+    graph = _Graph([spec.utility], len(spec.leaves))
+    pol = graph.polarities()
+    return tuple(frozenset(pol[graph.leaf_node[i]]) if i in graph.leaf_node else frozenset()
+                 for i in range(len(spec.leaves)))
+
+
 def proven_domain(spec) -> dict[str, tuple[float, float]]:
     """The checker's proven interval of every defined fulfillment, per leaf: `analyse`'s `domain=` for a spec whose
     fulfillments are computed from signals (what `fplc bound` passes by default).

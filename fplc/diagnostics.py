@@ -3,11 +3,13 @@
 Passes never print. They append `Diagnostic`s to a `Diagnostics` collector; the CLI (or `SpecError.__str__`)
 renders them as
 
-    file.fpl:2:13: error[FPL103]: conjunction needs p ≤ 0, found p = 2
+    file.fpl:2:13: error: conjunction needs p ≤ 0, found p = 2
       2 | utility = a ∧^2 b
         |             ^^^ a positive p makes ∧ optimistic (an OR); use ∨, or p ≤ 0
+      hint: p = 0 is the geometric mean, p = -1 harmonic, `∧^-inf` the minimum
 
-Every diagnostic has a stable code from `CODES`, so tests and tools can match on the code, not the wording.
+Every diagnostic has a stable code from `CODES`, so tests and tools can match on the code, not the wording (the
+code is in `fplc check --json`, not in the headline, which is for the person).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ CODES: dict[str, str] = {
     "FPL101": "mixed p in one chain",
     "FPL102": "offset δ out of range",
     "FPL103": "emphasis exponent k must be > 0",
-    "FPL104": "n-ary call needs operands",
+    # FPL104 ("n-ary call needs operands") is retired: the grammar cannot produce an empty call; not reused.
     "FPL200": "unused signal",
     "FPL201": "unused fulfillment",
     "FPL202": "unused let",
@@ -116,10 +118,6 @@ class SpecError(Exception):
     @property
     def errors(self) -> list[Diagnostic]:
         return [d for d in self.diagnostics if d.severity == "error"]
-
-
-def _display_width(text: str) -> int:
-    return len(text)
 
 
 def source_lines(source: str) -> list[str]:

@@ -25,9 +25,6 @@ class Interval:
     def constant(self) -> float | None:
         return self.lo if self.lo == self.hi else None
 
-    def contains(self, value: float) -> bool:
-        return self.lo <= value <= self.hi
-
     def within(self, lo: float, hi: float, tolerance: float = 1e-12) -> bool:
         return self.lo >= lo - tolerance and self.hi <= hi + tolerance
 

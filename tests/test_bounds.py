@@ -284,12 +284,10 @@ def test_tight_flags_are_certified_by_the_reference_evaluator(text, y):
 @given(specs(max_leaves=4), LEVEL)
 def test_with_no_leaf_used_both_ways_every_bound_is_tight(text, y):
     """The utility is then monotone in every leaf, so propagation is exact: every witness attains its bound."""
-    from fplc.bounds import _Graph
+    from fplc.bounds import leaf_polarities
 
     spec = fplc.loads(text)
-    graph = _Graph([spec.utility], len(spec.leaves))
-    polarity = graph.polarities()
-    assume(all(len(polarity[graph.leaf_node[i]]) < 2 for i in graph.leaf_node))
+    assume(all(len(signs) < 2 for signs in leaf_polarities(spec)))
     result = spec.bound(y)
     assume(result.feasible)
     assert result.tight

@@ -61,7 +61,7 @@ def _require(target: Target) -> None:
 
 def generate_source(spec, target: str) -> str:
     """The standalone Python module for `spec` on `target`; it imports only that target's library."""
-    from .. import __version__
+    from ..version import __version__
     from .codegen import generate
 
     return generate(spec, _target(target), __version__)
