@@ -7,7 +7,9 @@ Each variant steps `gym.make(ENV)` (as a user would make it, the env checker inc
 random actions, resetting at episode ends; the measurements are interleaved (bare, fulfillment, scalarized,
 bare, ...) and repeated, and the median of the repeats is reported. The clock is this process's CPU time
 (`time.process_time`), so other processes on a shared machine do not count; one thread (OMP_NUM_THREADS=1).
-The vector-env variant (`fplc.gym.make_vec`, sync, 8 envs) is reported per env step as well.
+The vector-env variant (`fplc.gym.make_vec`, sync, 8 envs) is reported per env step as well. To show where a
+wrapped step's time goes, it also times the compiled spec's `fulfillments` and `utility` alone on one row of
+signals (the single-env wrappers' case), in CPU-microseconds per call.
 
 Writes benchmarks/results/wrapper_overhead.json: steps per CPU-second of each variant and the ratio bare / wrapped
 (the slowdown; the goal is at most 2).
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -52,6 +55,17 @@ def run(make_env, actions, vector: bool = False) -> float:
     env.close()
     steps = len(actions) * (len(actions[0]) if vector else 1)
     return steps / elapsed
+
+
+def per_call_us(call, number: int = 20000, repeats: int = 5) -> float:
+    """CPU-microseconds per call of `call()`, the best of `repeats` runs of `number` calls."""
+    best = math.inf
+    for _ in range(repeats):
+        start = time.process_time()
+        for _ in range(number):
+            call()
+        best = min(best, time.process_time() - start)
+    return best / number * 1e6
 
 
 def main() -> None:
@@ -95,6 +109,11 @@ def main() -> None:
         for name, (make_env, acts, vector) in variants.items():
             rates[name].append(run(make_env, acts, vector))
     median = {name: statistics.median(values) for name, values in rates.items()}
+    compiled = spec.compile("numpy")
+    signals = {"obs": np.array([0.01, 0.05, -0.02, 0.1]), "action": np.array([0.7])}  # float64, as the wrapper's
+    row = np.asarray(compiled.fulfillments(signals), dtype=np.float64).reshape(-1)
+    per_call = {"fulfillments": per_call_us(lambda: compiled.fulfillments(signals)),
+                "utility": per_call_us(lambda: compiled.utility(row))}
     slowdown = {
         "fulfillment": median["bare"] / median["fulfillment"],
         "scalarized": median["bare"] / median["scalarized"],
@@ -109,6 +128,8 @@ def main() -> None:
         "steps_per_cpu_second": {name: round(value, 1) for name, value in median.items()},
         "all_repeats": {name: [round(v, 1) for v in values] for name, values in rates.items()},
         "slowdown_bare_over_wrapped": {name: round(value, 3) for name, value in slowdown.items()},
+        "us_per_step": {name: round(1e6 / value, 1) for name, value in median.items()},
+        "spec_us_per_call_one_row": {name: round(value, 1) for name, value in per_call.items()},
         "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
                     "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count()},
         "versions": {"gymnasium": gym.__version__, "numpy": np.__version__, "fplc": fplc.__version__},
@@ -121,6 +142,7 @@ def main() -> None:
     for name, value in median.items():
         extra = f"   {slowdown[name]:.2f}x slower than bare" if name in slowdown else ""
         print(f"{name:28s} {value:10.0f} steps/CPU-s{extra}")
+    print("compiled spec, one row: " + ", ".join(f"{k} {v:.1f} µs" for k, v in per_call.items()) + " per call")
     print(f"wrote {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
 
 

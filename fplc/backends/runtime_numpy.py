@@ -262,10 +262,13 @@ def _constant(value, width):
 
 
 def _join(blocks):
-    if all(type(b) is np.ndarray for b in blocks):  # no constants: concatenate, broadcasting only if needed
-        batch = blocks[0].shape[:-1]
-        if all(b.shape[:-1] == batch for b in blocks) and len({b.dtype for b in blocks}) == 1:
+    if not any(type(b) is tuple for b in blocks):
+        # No constants: where the batch shapes agree, concatenate (which promotes dtypes as result_type does)
+        # gives the values below without a broadcast per block; it refuses different batch shapes.
+        try:
             return np.concatenate(blocks, axis=-1)
+        except ValueError:
+            pass
     arrays = [b for b in blocks if not isinstance(b, tuple)]
     batch = np.broadcast_shapes(*(b.shape[:-1] for b in arrays))
     dtype = np.result_type(*arrays) if arrays else np.float64
