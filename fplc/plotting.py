@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import atomic_save
+
 METRICS = "metrics.csv"
 
 
@@ -136,7 +138,7 @@ def plot_runs(runs: list[Run], output: str | Path, smooth_window: int = 10, titl
     fig.suptitle(title or f"evaluation (markers) and training episodes (faint, mean of {smooth_window})")
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=dpi)
+    atomic_save(output, lambda handle: fig.savefig(handle, dpi=dpi, format="png"))  # never a half-written PNG
     plt.close(fig)
     return output
 
@@ -296,6 +298,6 @@ def plot_seed_groups(groups: list[SeedGroup], output: str | Path, title: str | N
     fig.suptitle(title or "evaluation over seeds: mean (bold), 95 % bootstrap interval (band), each seed (thin)")
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=dpi)
+    atomic_save(output, lambda handle: fig.savefig(handle, dpi=dpi, format="png"))  # never a half-written PNG
     plt.close(fig)
     return output
