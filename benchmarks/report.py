@@ -216,7 +216,9 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = {"bpg": "tab:red", "sac": "tab:blue", "tqc": "tab:green", "crossq": "tab:purple", "ddpg": "tab:orange"}
+    colors = {"bpg": "tab:red", "sac": "tab:blue", "tqc": "tab:green", "crossq": "tab:purple", "ddpg": "tab:orange",
+              "fpl-td3": "tab:brown", "fpl-sac": "tab:pink", "fpl-crossq": "tab:olive", "sac-ls1k": "tab:cyan",
+              "tqc-ls1k": "lime", "crossq-ls1k": "violet", "ddpg-ls1k": "gold"}
     fig, axes = plt.subplots(2, len(envs), figsize=(4.2 * len(envs), 7.0), squeeze=False)
     for col, env in enumerate(envs):
         threshold = THRESHOLDS[env][0]
