@@ -29,7 +29,7 @@ ALGO_ORDER = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "sac", "tqc", "crossq",
               "crossq-ls1k", "ddpg-ls1k")
 # The issue "Learners that win": the fplc learners against the baselines at their best (zoo settings or the
 # small-budget variant, whichever is faster per env), and each fplc core against its own --no-fpl arm.
-FPLC_LEARNERS = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "fpl-td3-start200", "fpl-sac-start200")
+FPLC_LEARNERS = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "fpl-td3-start200", "fpl-sac-start200", "fpl-td3-linear")
 BASELINES = ("sac", "tqc", "crossq", "ddpg", "sac-ls1k", "tqc-ls1k", "crossq-ls1k", "ddpg-ls1k")
 NOFPL_ARM = {"bpg": "bpg-nofpl", "fpl-td3": "fpl-td3-nofpl", "fpl-sac": "fpl-sac-nofpl",
              "fpl-crossq": "fpl-crossq-nofpl"}
@@ -50,11 +50,12 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "fpl-crossq": "FPL-CrossQ", "fpl-crossq-nofpl": "FPL-CrossQ --no-fpl",
               "sac-ls1k": "SAC, 1k warm-up", "tqc-ls1k": "TQC, 1k warm-up", "crossq-ls1k": "CrossQ, 1k warm-up",
               "ddpg-ls1k": "DDPG, 1k warm-up",
-              "fpl-td3-start200": "FPL-TD3, 200 warm-up steps", "fpl-sac-start200": "FPL-SAC, 200 warm-up steps"}
+              "fpl-td3-start200": "FPL-TD3, 200 warm-up steps", "fpl-sac-start200": "FPL-SAC, 200 warm-up steps",
+              "fpl-td3-linear": "FPL-TD3, linear critic head"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
                   "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
                   "bpg-matched", "bpg-matched-ddpgnets", "fpl-td3", "fpl-td3-nofpl", "fpl-sac", "fpl-sac-nofpl",
-                  "fpl-crossq", "fpl-crossq-nofpl", "fpl-td3-start200", "fpl-sac-start200")
+                  "fpl-crossq", "fpl-crossq-nofpl", "fpl-td3-start200", "fpl-sac-start200", "fpl-td3-linear")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {

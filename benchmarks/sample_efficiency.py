@@ -74,6 +74,9 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # Updates start after the first finished episode either way (FV_obs is known only then): step 200 on Pendulum.
     "fpl-td3-start200": {"algo": "fpl-td3", "learning_starts": 200},
     "fpl-sac-start200": {"algo": "fpl-sac", "learning_starts": 200},
+    # Is it the sigmoid head? The FPL objective with the --no-fpl arm's linear head (the compiled utility clips FQ
+    # into [0, 1] itself, with a straight-through gradient).
+    "fpl-td3-linear": {"algo": "fpl-td3", "critic_head": "linear"},
 }
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
