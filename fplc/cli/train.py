@@ -116,6 +116,28 @@ def _resume_conflicts(saved_options, **given) -> list[str]:
     return conflicts
 
 
+def _new_run(adapters, training, spec_path, env, algo, steps, seed, out_dir, eval_every, checkpoint_every,
+             checkpoint_seconds, threads, no_fpl, config_file, set_values, tensorboard, wandb):
+    """A new run's (RunOptions, spec, config, hyperparameter sources): the env id resolved and checked, the spec
+    loaded, the hyperparameters resolved — once, here, for the single-seed and the batched path alike."""
+    env_id, notice = adapters.resolve_id(env)
+    if notice:
+        err.print(f"note: {notice}")
+    training.check_env_id(env_id)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise usage_error(f"--out {out_dir} is a file; give a folder for the run directories")
+    spec = load_spec(spec_path)
+    config, sources = training.resolve_config(spec_path, env_id, algo, config_file, set_values)
+    options = training.RunOptions(
+        spec_path=str(spec_path), env_id=env_id, steps=steps or 10_000, seed=seed, out=str(out_dir),
+        eval_every=1000 if eval_every is None else eval_every, threads=threads, no_fpl=no_fpl,
+        overrides_path=sources[0] if sources else None, algo=algo,
+        checkpoint_every=5000 if checkpoint_every is None else checkpoint_every,
+        checkpoint_seconds=300.0 if checkpoint_seconds is None else checkpoint_seconds,
+        tensorboard=tensorboard, wandb=wandb)
+    return options, spec, config, sources
+
+
 @app.command()
 def train(
     spec_path: Optional[Path] = typer.Argument(None, metavar="SPEC", help="The .fpl spec (omit with --resume)."),
@@ -200,22 +222,10 @@ def train(
         else:
             if spec_path is None or env is None:
                 raise usage_error("give a SPEC and --env ID (or --resume RUN_DIR)")
-            env_id, notice = adapters.resolve_id(env)
-            if notice:
-                err.print(f"note: {notice}")
-            training.check_env_id(env_id)
-            if out_dir.exists() and not out_dir.is_dir():
-                raise usage_error(f"--out {out_dir} is a file; give a folder for the run directories")
-            spec = load_spec(spec_path)
-            chosen = algo or training.DEFAULT_ALGO
-            config, sources = training.resolve_config(spec_path, env_id, chosen, config_file, set_values)
-            options = training.RunOptions(
-                spec_path=str(spec_path), env_id=env_id, steps=steps or 10_000, seed=seed or 0, out=str(out_dir),
-                eval_every=1000 if eval_every is None else eval_every, threads=threads, no_fpl=no_fpl,
-                overrides_path=sources[0] if sources else None, algo=chosen,
-                checkpoint_every=5000 if checkpoint_every is None else checkpoint_every,
-                checkpoint_seconds=300.0 if checkpoint_seconds is None else checkpoint_seconds,
-                tensorboard=tensorboard, wandb=wandb)
+            options, spec, config, sources = _new_run(
+                adapters, training, spec_path, env, algo or training.DEFAULT_ALGO, steps, seed or 0, out_dir,
+                eval_every, checkpoint_every, checkpoint_seconds, threads, no_fpl, config_file, set_values,
+                tensorboard, wandb)
             trainer = training.start(options, spec, config)
             if sources:
                 err.print(f"hyperparameters from {', '.join(sources)}")
@@ -297,21 +307,9 @@ def _train_batch(spec_path, env, algo, steps, seed, seeds, partial, out_dir, res
         else:
             if spec_path is None or env is None:
                 raise usage_error("give a SPEC and --env ID with --seeds")
-            env_id, notice = adapters.resolve_id(env)
-            if notice:
-                err.print(f"note: {notice}")
-            training.check_env_id(env_id)
-            if out_dir.exists() and not out_dir.is_dir():
-                raise usage_error(f"--out {out_dir} is a file; give a folder for the run directories")
-            spec = load_spec(spec_path)
-            config, sources = training.resolve_config(spec_path, env_id, "bpg", config_file, set_values)
-            options = training.RunOptions(
-                spec_path=str(spec_path), env_id=env_id, steps=steps or 10_000, seed=seed_list[0], out=str(out_dir),
-                eval_every=1000 if eval_every is None else eval_every, threads=threads, no_fpl=no_fpl,
-                overrides_path=sources[0] if sources else None, algo="bpg",
-                checkpoint_every=5000 if checkpoint_every is None else checkpoint_every,
-                checkpoint_seconds=300.0 if checkpoint_seconds is None else checkpoint_seconds,
-                tensorboard=tensorboard, wandb=wandb)
+            options, spec, config, sources = _new_run(
+                adapters, training, spec_path, env, "bpg", steps, seed_list[0], out_dir, eval_every,
+                checkpoint_every, checkpoint_seconds, threads, no_fpl, config_file, set_values, tensorboard, wandb)
             batch = batched.start_batch(options, seed_list, spec, config)
             if sources:
                 err.print(f"hyperparameters from {', '.join(sources)}")
