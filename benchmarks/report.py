@@ -243,7 +243,7 @@ def plot(runs: list[dict], envs: list[str], out_dir: Path) -> list[Path]:
                 ax.annotate(f"{fails} fail", (i, fail_y), textcoords="offset points", xytext=(0, 6),
                             ha="center", fontsize=7)
         ax.axhline(budget * 1.03, color="red", lw=1)
-        ax.set_xticks(range(len(algos)), [ALGO_LABEL.get(a, a) for a in algos])
+        ax.set_xticks(range(len(algos)), [ALGO_LABEL.get(a, a) for a in algos], rotation=35, ha="right")
         ax.set_ylim(0, budget * 1.18)
         ax.set_title(f"{env}: steps to {threshold:g}", fontsize=9)
         ax.set_ylabel("env steps")
