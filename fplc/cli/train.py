@@ -116,6 +116,31 @@ def _resume_conflicts(saved_options, **given) -> list[str]:
     return conflicts
 
 
+def _drive(training, runner, total: int, start: int, quiet: bool, folder, saved: str) -> str:
+    """Run a trainer (or a batch of them) with the progress display its stderr calls for, Ctrl-C and SIGTERM
+    saving; exits 130 after an interruption and 1 when the run cannot be written. Returns the run's status."""
+    previous = training.install_interrupt(runner)
+    try:
+        if quiet:
+            status = runner.run(None)
+        elif not err.is_terminal:  # a log file: one line per evaluation instead of a bar
+            status = runner.run(_Lines())
+        else:
+            with _Bar(total, start) as bar:
+                status = runner.run(bar)
+    except OSError as error:  # a full disk or a vanished run folder while writing
+        verb = "are" if saved.endswith("s") else "is"
+        print_error(f"cannot write the run: {error.strerror or error}; the last {saved} {verb} intact (resume "
+                    f"with `fplc train --resume {folder}`)")
+        raise typer.Exit(EXIT_ERRORS) from None
+    finally:
+        training.restore_interrupt(previous)
+    if status == "interrupted":
+        err.print(f"interrupted at step {runner.step}: {saved} saved; continue with `fplc train --resume {folder}`")
+        raise typer.Exit(130)
+    return status
+
+
 def _new_run(adapters, training, spec_path, env, algo, steps, seed, out_dir, eval_every, checkpoint_every,
              checkpoint_seconds, threads, no_fpl, config_file, set_values, tensorboard, wandb):
     """A new run's (RunOptions, spec, config, hyperparameter sources): the env id resolved and checked, the spec
@@ -235,26 +260,8 @@ def train(
         print_error(f"{error}")
         raise typer.Exit(EXIT_ERRORS) from None
 
-    previous = training.install_interrupt(trainer)
-    try:
-        if quiet:
-            status = trainer.run(None)
-        elif not err.is_terminal:  # a log file: one line per evaluation instead of a bar
-            status = trainer.run(_Lines())
-        else:
-            with _Bar(trainer.options.steps, trainer.step) as bar:
-                status = trainer.run(bar)
-    except OSError as error:  # a full disk or a vanished run folder while writing
-        print_error(f"cannot write the run: {error.strerror or error}; the last checkpoint is "
-                  f"intact (resume with `fplc train --resume {trainer.run_dir}`)")
-        raise typer.Exit(EXIT_ERRORS) from None
-    finally:
-        training.restore_interrupt(previous)
+    _drive(training, trainer, trainer.options.steps, trainer.step, quiet, trainer.run_dir, "checkpoint")
     run_dir = trainer.run_dir
-    if status == "interrupted":
-        err.print(f"interrupted at step {trainer.step}: checkpoint saved; continue with "
-                  f"`fplc train --resume {run_dir}`")
-        raise typer.Exit(130)
     ev = trainer.last_eval or {}
     minutes = trainer.wall_time() / 60
     out.print(f"{run_dir}: {trainer.step} steps in {minutes:.1f} min; "
@@ -319,25 +326,7 @@ def _train_batch(spec_path, env, algo, steps, seed, seeds, partial, out_dir, res
         print_error(f"{error}")
         raise typer.Exit(EXIT_ERRORS) from None
 
-    previous = training.install_interrupt(batch)
-    try:
-        if quiet:
-            status = batch.run(None)
-        elif not err.is_terminal:
-            status = batch.run(_Lines())
-        else:
-            with _Bar(batch.trainers[0].options.steps, batch.step) as bar:
-                status = batch.run(bar)
-    except OSError as error:
-        print_error(f"cannot write the runs: {error.strerror or error}; the last checkpoints are intact (resume "
-                    f"with `fplc train --resume {batch.folder}`)")
-        raise typer.Exit(EXIT_ERRORS) from None
-    finally:
-        training.restore_interrupt(previous)
-    if status == "interrupted":
-        err.print(f"interrupted at step {batch.step}: checkpoints saved; continue with "
-                  f"`fplc train --resume {batch.folder}`")
-        raise typer.Exit(130)
+    _drive(training, batch, batch.trainers[0].options.steps, batch.step, quiet, batch.folder, "checkpoints")
     for trainer in batch.trainers:
         ev = trainer.last_eval or {}
         out.print(f"{trainer.run_dir}: seed {trainer.options.seed}, eval return "
