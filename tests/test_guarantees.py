@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import fplc
@@ -49,11 +49,15 @@ def _compare(spec, g, levels):
     low, high = np.asarray(g["min"]), np.asarray(g["max"])
     assert low.shape == high.shape == (len(levels), len(spec.leaves))
     assert np.isfinite(low).all() and np.isfinite(high).all()
-    assert ((0.0 <= low) & (low <= high) & (high <= 1.0)).all()
+    assert ((0.0 <= low) & (high <= 1.0)).all()
     for k, y in enumerate(levels):
         result = spec.bound(float(y))
         if not result.feasible:
+            # An empty interval (min > max) is a proof that no input reaches y; only a weaker (non-exact) plan,
+            # whose MAX_UTILITY is an upper bound on the utility's largest value, analyses such a level.
+            assert not exact or (low[k] <= high[k]).all(), (y, low[k], high[k])
             continue
+        assert (low[k] <= high[k]).all(), (y, low[k], high[k])
         for i, leaf in enumerate(spec.leaves):
             b = result[leaf]
             assert low[k, i] <= b.min and high[k, i] >= b.max, (leaf, y, low[k, i], b.min, high[k, i], b.max)
@@ -63,6 +67,9 @@ def _compare(spec, g, levels):
 
 @FAST
 @given(specs(max_leaves=4), st.lists(st.floats(1e-3, 1.0), min_size=1, max_size=4))
+# f0 used both ways: MAX_UTILITY is 4e-10 above the utility's true largest value 1/2.1, and at it the lower and
+# upper requirements cross (an empty interval; spec.bound says infeasible). A fresh clone's draw, session 6.
+@example("fulfillment f0\nutility = ¬((¬(f0)) ∨^-inf ([f0]_0.1))", [1.0])
 def test_numpy_guarantees_are_spec_bound_on_random_specs(text, levels):
     spec = fplc.loads(text)
     levels = np.array(levels)

@@ -216,7 +216,9 @@ def guarantees_source(spec, target: str, plan: GuaranteePlan | None = None) -> l
         '    """What `utility ≥ u` implies per leaf: u (...) -> {"min": (..., n), "max": (..., n)} in LEAVES order.',
         "",
         f"    {how} A level above MAX_UTILITY is reached by no input and is analysed",
-        "    at MAX_UTILITY; float32 levels give float32 bounds, any other float64.",
+        "    at MAX_UTILITY; float32 levels give float32 bounds, any other float64."
+        + ("" if plan.exact else " A leaf's min above its max (an empty\n"
+           "    interval) proves that no input reaches the level: MAX_UTILITY is only an upper bound here."),
         '    """',
         *("    " + line for line in body),
     ]
