@@ -134,21 +134,21 @@ class _Checker:
                     self.let(statement)
                 case ast.ParamDecl():
                     self.param(statement)
-            if isinstance(statement, ast.UtilityDecl):  # the one statement whose result the run keeps
-                if utility_seen is not None:
-                    self.d.error(
-                        "FPL014",
-                        statement.span,
-                        "a spec has exactly one utility; this is a second one",
-                        label="second utility",
-                        hint=f"the first is on line {utility_seen.span.line}; name alternatives with `let` and "
-                        "choose one for the utility",
-                    )
-                    continue
-                utility_seen = statement
-                utility = self.formula(statement.formula)
-                if utility is not None and not self.shallow(utility, statement.span, "the utility"):
-                    utility = None
+                case ast.UtilityDecl():  # the one statement whose result the run keeps
+                    if utility_seen is not None:
+                        self.d.error(
+                            "FPL014",
+                            statement.span,
+                            "a spec has exactly one utility; this is a second one",
+                            label="second utility",
+                            hint=f"the first is on line {utility_seen.span.line}; name alternatives with `let` "
+                            "and choose one for the utility",
+                        )
+                        continue
+                    utility_seen = statement
+                    utility = self.formula(statement.formula)
+                    if utility is not None and not self.shallow(utility, statement.span, "the utility"):
+                        utility = None
         if utility_seen is None:
             last_line = max(1, len(source_lines(self.source.rstrip("\n"))))
             self.d.error(
@@ -295,8 +295,9 @@ class _Checker:
         sign, inner = 1.0, expr
         while isinstance(inner, ast.Unary):
             sign, inner = -sign, inner.operand
-        if isinstance(inner, ast.Name) and inner.id == "inf" and "inf" not in self.declared:
-            return sign * math.inf
+        match inner:
+            case ast.Name(id="inf") if "inf" not in self.declared:
+                return sign * math.inf
         return self.constant(expr, _PARAM_VALUE)
 
     def use_param(self, name: str, span: Span, what: str) -> _Param | None:
@@ -465,72 +466,76 @@ class _Checker:
     def real(self, expr: ast.RealExpr, constant_only: _ConstantContext | None = None) -> _Typed | None:
         """Lower a real expression with its size and interval. With `constant_only` (a signal range bound, a
         parameter's value) only numbers, constants, parameters and arithmetic are allowed."""
-        if isinstance(expr, ast.Number):
-            if math.isinf(expr.value) and not constant_only:
-                self.d.error("FPL004", expr.span, f"the number {expr.text} is too large: it does not fit a 64-bit float",
-                             hint="write a smaller number, or rescale the expression")
-                return None
-            return _Typed(ir.Num(expr.value), None, ranges.point(expr.value))
-        if isinstance(expr, ast.Name):
-            if expr.id in CONSTANTS and expr.id not in self.declared:
-                value = CONSTANTS[expr.id]
+        match expr:
+            case ast.Number(value=value):
+                if math.isinf(value) and not constant_only:
+                    self.d.error("FPL004", expr.span, f"the number {expr.text} is too large: it does not fit a "
+                                 "64-bit float", hint="write a smaller number, or rescale the expression")
+                    return None
                 return _Typed(ir.Num(value), None, ranges.point(value))
-            if self.is_param(expr.id):
-                return self.real_param(expr)
-            if constant_only:
-                unbounded = expr.id.lower() in ("inf", "infinity", "oo")
-                self.d.error(constant_only.code, expr.span,
-                             f"`{expr.id}` is not a constant; {constant_only.what} must be one",
-                             hint=_FINITE_RANGE_HINT if unbounded and constant_only is _RANGE_BOUND else
-                             constant_only.hint)
-                return None
-            declared = self.lookup(expr.id, expr.span)
-            if declared is None or not self.is_signal(expr.id, declared, expr.span):
-                return None
-            info = self.signals.get(expr.id)
-            if info is None:
-                return None
-            return _Typed(ir.Signal(info.name, info.size), info.size, Interval(info.lo, info.hi))
-        if isinstance(expr, ast.Index):
-            if self.is_param(expr.id) and self.declared.get(expr.id) is not None:
-                self.declared[expr.id].used = True
-                self.d.error("FPL024", expr.span, f"`{expr.id}` is a parameter (one number) and cannot be indexed",
-                             hint=f"write `{expr.id}`")
-                return None
-            if constant_only:
-                self.d.error(constant_only.code, expr.span, f"{constant_only.what} must be a constant number",
-                             hint=constant_only.hint)
-                return None
-            declared = self.lookup(expr.id, expr.span)
-            if declared is None or not self.is_signal(expr.id, declared, expr.span):
-                return None
-            info = self.signals.get(expr.id)
-            if info is None:
-                return None
-            if not self.index_ok(expr.id, info.size, expr.index, expr.index_span, expr.span):
-                return None
-            return _Typed(ir.SignalElement(info.name, expr.index), None, Interval(info.lo, info.hi))
-        if isinstance(expr, ast.Unary):
-            operand = self.real(expr.operand, constant_only)
-            if operand is None:
-                return None
-            return _Typed(ir.Unary("neg", operand.node, operand.size), operand.size,
-                          NEGATION.interval(operand.interval))
-        if isinstance(expr, ast.Binary):
-            left, right = self.real(expr.left, constant_only), self.real(expr.right, constant_only)
-            if left is None or right is None:
-                return None
-            size = self.broadcast([left, right], [expr.left, expr.right], expr.span)
-            if size is False:
-                return None
-            rule = OPERATORS[expr.op].interval
-            interval = self.domain(lambda: rule(left.interval, right.interval), expr.span)
-            if interval is None:
-                return None
-            return _Typed(ir.Binary(expr.op, left.node, right.node, size), size, interval)
-        if isinstance(expr, ast.Call):
-            return self.call(expr, constant_only)
+            case ast.Name():
+                return self.real_name(expr, constant_only)
+            case ast.Index():
+                return self.real_index(expr, constant_only)
+            case ast.Unary(operand=operand):
+                typed = self.real(operand, constant_only)
+                if typed is None:
+                    return None
+                return _Typed(ir.Unary("neg", typed.node, typed.size), typed.size, NEGATION.interval(typed.interval))
+            case ast.Binary():
+                return self.binary(expr, constant_only)
+            case ast.Call():
+                return self.call(expr, constant_only)
         raise AssertionError(f"unhandled real expression {expr!r}")  # pragma: no cover
+
+    def real_name(self, expr: ast.Name, constant_only: _ConstantContext | None) -> _Typed | None:
+        """A constant (`pi`, `e`), a parameter, or a whole signal."""
+        if expr.id in CONSTANTS and expr.id not in self.declared:
+            value = CONSTANTS[expr.id]
+            return _Typed(ir.Num(value), None, ranges.point(value))
+        if self.is_param(expr.id):
+            return self.real_param(expr)
+        if constant_only:
+            unbounded = expr.id.lower() in ("inf", "infinity", "oo")
+            self.d.error(constant_only.code, expr.span,
+                         f"`{expr.id}` is not a constant; {constant_only.what} must be one",
+                         hint=_FINITE_RANGE_HINT if unbounded and constant_only is _RANGE_BOUND else
+                         constant_only.hint)
+            return None
+        info = self.signal_info(expr.id, expr.span)
+        if info is None:
+            return None
+        return _Typed(ir.Signal(info.name, info.size), info.size, Interval(info.lo, info.hi))
+
+    def real_index(self, expr: ast.Index, constant_only: _ConstantContext | None) -> _Typed | None:
+        """`v[i]`: one element of a vector signal."""
+        if self.is_param(expr.id) and self.declared.get(expr.id) is not None:
+            self.declared[expr.id].used = True
+            self.d.error("FPL024", expr.span, f"`{expr.id}` is a parameter (one number) and cannot be indexed",
+                         hint=f"write `{expr.id}`")
+            return None
+        if constant_only:
+            self.d.error(constant_only.code, expr.span, f"{constant_only.what} must be a constant number",
+                         hint=constant_only.hint)
+            return None
+        info = self.signal_info(expr.id, expr.span)
+        if info is None or not self.index_ok(expr.id, info.size, expr.index, expr.index_span, expr.span):
+            return None
+        return _Typed(ir.SignalElement(info.name, expr.index), None, Interval(info.lo, info.hi))
+
+    def binary(self, expr: ast.Binary, constant_only: _ConstantContext | None) -> _Typed | None:
+        """An arithmetic operator: both operands, their broadcast size, and the operator's interval rule."""
+        left, right = self.real(expr.left, constant_only), self.real(expr.right, constant_only)
+        if left is None or right is None:
+            return None
+        size = self.broadcast([left, right], [expr.left, expr.right], expr.span)
+        if size is False:
+            return None
+        rule = OPERATORS[expr.op].interval
+        interval = self.domain(lambda: rule(left.interval, right.interval), expr.span)
+        if interval is None:
+            return None
+        return _Typed(ir.Binary(expr.op, left.node, right.node, size), size, interval)
 
     def is_param(self, name: str) -> bool:
         """`name` is declared as a parameter (here or, for a use-before-definition message, on a later line)."""
@@ -549,6 +554,13 @@ class _Checker:
                          "use a separate parameter for the power mean's -inf", notes=self.param_notes(info))
             return None
         return _Typed(ir.Num(info.value), None, ranges.point(info.value))
+
+    def signal_info(self, name: str, span: Span) -> SignalInfo | None:
+        """The declared signal `name` used in a real expression; None (reported) if it is not a usable signal."""
+        declared = self.lookup(name, span)
+        if declared is None or not self.is_signal(name, declared, span):
+            return None
+        return self.signals.get(name)
 
     def is_signal(self, name: str, declared: _Declared, span: Span) -> bool:
         declared.used = True
@@ -645,91 +657,108 @@ class _Checker:
     # ------------------------------------------------------------------ formulas
     def formula(self, node: ast.Formula, operand_of_call: bool = False):
         """Lower a formula. With `operand_of_call`, a vector fulfillment becomes a list of its leaves."""
-        if isinstance(node, ast.Constant):
-            if not 0.0 <= node.value <= 1.0:
-                self.d.error("FPL032", node.span, f"a constant fulfillment must lie in [0, 1], found {node.text}",
-                             hint="fulfillments are degrees in [0, 1]; scale the number into that range")
-                return None
-            return ir.Const(node.value)
-        if isinstance(node, ast.Ref):
-            declared = self.lookup(node.id, node.span)
-            if declared is None:
-                return None
-            declared.used = True
-            if declared.kind == "param":
-                return self.constant_param(node)
-            if declared.kind == "signal":
-                self.signal_in_formula(node.id, node.span)
-                return None
-            if declared.kind == "let":
-                return self.lets.get(node.id)
-            info = self.fulfillments.get(node.id)
-            if info is None:
-                return None
-            if info.size is None:
-                return ir.Leaf(info.leaf_start, node.id)
-            leaves = [ir.Leaf(info.leaf_start + i, name) for i, name in enumerate(info.leaf_names)]
-            if operand_of_call:
-                return leaves
-            self.d.error(
-                "FPL022",
-                node.span,
-                f"`{node.id}` is a vector of {info.size} fulfillments, but one fulfillment is needed here",
-                label=f"a vector of {info.size}",
-                hint=f"compose it with `∧^p({node.id})` (or `∨^p({node.id})`), or pick one element `{node.id}[i]`",
-            )
-            return None
-        if isinstance(node, ast.Element):
-            declared = self.lookup(node.id, node.span)
-            if declared is None:
-                return None
-            declared.used = True
-            if declared.kind == "signal":
-                self.signal_in_formula(f"{node.id}[{node.index}]", node.span)
-                return None
-            if declared.kind in ("let", "param"):
-                what = "a let (one fulfillment)" if declared.kind == "let" else "a parameter (one number)"
-                self.d.error("FPL024", node.span, f"`{node.id}` is {what} and cannot be indexed",
-                             hint=f"write `{node.id}`")
-                return None
-            info = self.fulfillments.get(node.id)
-            if info is None or not self.index_ok(node.id, info.size, node.index, node.index_span, node.span):
-                return None
-            return ir.Leaf(info.leaf_start + node.index, f"{node.id}[{node.index}]")
-        if isinstance(node, ast.Not):
-            operand = self.formula(node.operand)
-            return None if operand is None else ir.Not(operand)
-        if isinstance(node, ast.Emphasis):
-            operand = self.formula(node.operand)
-            resolved = self.number(node.k, node.k_text, node.k_param, node.k_span, "an emphasis exponent k")
-            if resolved is None:
-                return None
-            k, k_text, info = resolved
-            if not k > 0 or math.isinf(k):
-                self.d.error("FPL103", node.k_span, f"emphasis needs a finite k > 0, found k = {k_text}",
-                             label="φ^k raises a fulfillment to the power k",
-                             hint="use k > 1 to emphasise, 0 < k < 1 to soften; for negation write `¬φ`",
-                             notes=self.param_notes(info))
-                return None
-            return None if operand is None else ir.Emphasis(operand, k)
-        if isinstance(node, ast.Offset):
-            operand = self.formula(node.operand)
-            resolved = self.number(node.delta, node.delta_text, node.delta_param, node.delta_span, "an offset's δ")
-            if resolved is None:
-                return None
-            delta, delta_text, info = resolved
-            if not -1.0 < delta <= 1.0:
-                reason = ("δ = -1 divides by zero (1 + δ = 0)" if delta == -1.0
-                          else "[φ]_δ = (u + max(δ,0)) / (1+δ) is defined for -1 < δ ≤ 1")
-                self.d.error("FPL102", node.delta_span, f"offset needs -1 < δ ≤ 1, found δ = {delta_text}",
-                             label=reason,
-                             hint="a positive δ lowers the priority of φ (it is fulfilled sooner); a negative δ "
-                             "raises it", notes=self.param_notes(info))
-                return None
-            return None if operand is None else ir.Offset(operand, delta)
-        if isinstance(node, ast.PowerMean):
-            return self.power_mean(node)
+        match node:
+            case ast.Constant(value=value):
+                if not 0.0 <= value <= 1.0:
+                    self.d.error("FPL032", node.span, f"a constant fulfillment must lie in [0, 1], found {node.text}",
+                                 hint="fulfillments are degrees in [0, 1]; scale the number into that range")
+                    return None
+                return ir.Const(value)
+            case ast.Ref():
+                return self.ref(node, operand_of_call)
+            case ast.Element():
+                return self.element(node)
+            case ast.Not(operand=operand):
+                lowered = self.formula(operand)
+                return None if lowered is None else ir.Not(lowered)
+            case ast.Emphasis():
+                return self.emphasis(node)
+            case ast.Offset():
+                return self.offset(node)
+            case ast.PowerMean():
+                return self.power_mean(node)
         raise AssertionError(f"unhandled formula {node!r}")  # pragma: no cover
+
+    def ref(self, node: ast.Ref, operand_of_call: bool):
+        """A name in a formula: a fulfillment (a vector one only as a call's operand), a let or a parameter."""
+        declared = self.lookup(node.id, node.span)
+        if declared is None:
+            return None
+        declared.used = True
+        if declared.kind == "param":
+            return self.constant_param(node)
+        if declared.kind == "signal":
+            self.signal_in_formula(node.id, node.span)
+            return None
+        if declared.kind == "let":
+            return self.lets.get(node.id)
+        info = self.fulfillments.get(node.id)
+        if info is None:
+            return None
+        if info.size is None:
+            return ir.Leaf(info.leaf_start, node.id)
+        leaves = [ir.Leaf(info.leaf_start + i, name) for i, name in enumerate(info.leaf_names)]
+        if operand_of_call:
+            return leaves
+        self.d.error(
+            "FPL022",
+            node.span,
+            f"`{node.id}` is a vector of {info.size} fulfillments, but one fulfillment is needed here",
+            label=f"a vector of {info.size}",
+            hint=f"compose it with `∧^p({node.id})` (or `∨^p({node.id})`), or pick one element `{node.id}[i]`",
+        )
+        return None
+
+    def element(self, node: ast.Element):
+        """`f[i]`: one element of a vector fulfillment."""
+        declared = self.lookup(node.id, node.span)
+        if declared is None:
+            return None
+        declared.used = True
+        if declared.kind == "signal":
+            self.signal_in_formula(f"{node.id}[{node.index}]", node.span)
+            return None
+        if declared.kind in ("let", "param"):
+            what = "a let (one fulfillment)" if declared.kind == "let" else "a parameter (one number)"
+            self.d.error("FPL024", node.span, f"`{node.id}` is {what} and cannot be indexed",
+                         hint=f"write `{node.id}`")
+            return None
+        info = self.fulfillments.get(node.id)
+        if info is None or not self.index_ok(node.id, info.size, node.index, node.index_span, node.span):
+            return None
+        return ir.Leaf(info.leaf_start + node.index, f"{node.id}[{node.index}]")
+
+    def emphasis(self, node: ast.Emphasis):
+        """`φ^k`, k a finite number > 0 (written, or a parameter's value)."""
+        operand = self.formula(node.operand)
+        resolved = self.number(node.k, node.k_text, node.k_param, node.k_span, "an emphasis exponent k")
+        if resolved is None:
+            return None
+        k, k_text, info = resolved
+        if not k > 0 or math.isinf(k):
+            self.d.error("FPL103", node.k_span, f"emphasis needs a finite k > 0, found k = {k_text}",
+                         label="φ^k raises a fulfillment to the power k",
+                         hint="use k > 1 to emphasise, 0 < k < 1 to soften; for negation write `¬φ`",
+                         notes=self.param_notes(info))
+            return None
+        return None if operand is None else ir.Emphasis(operand, k)
+
+    def offset(self, node: ast.Offset):
+        """`[φ]_δ`, −1 < δ ≤ 1 (written, or a parameter's value)."""
+        operand = self.formula(node.operand)
+        resolved = self.number(node.delta, node.delta_text, node.delta_param, node.delta_span, "an offset's δ")
+        if resolved is None:
+            return None
+        delta, delta_text, info = resolved
+        if not -1.0 < delta <= 1.0:
+            reason = ("δ = -1 divides by zero (1 + δ = 0)" if delta == -1.0
+                      else "[φ]_δ = (u + max(δ,0)) / (1+δ) is defined for -1 < δ ≤ 1")
+            self.d.error("FPL102", node.delta_span, f"offset needs -1 < δ ≤ 1, found δ = {delta_text}",
+                         label=reason,
+                         hint="a positive δ lowers the priority of φ (it is fulfilled sooner); a negative δ "
+                         "raises it", notes=self.param_notes(info))
+            return None
+        return None if operand is None else ir.Offset(operand, delta)
 
     def constant_param(self, node: ast.Ref):
         """A parameter used as a formula's operand: a constant fulfillment, so its value must lie in [0, 1]."""

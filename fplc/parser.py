@@ -258,6 +258,10 @@ def _integer(text: str) -> int:
     return int(text) if len(text) <= _LONGEST_INTEGER else 10**_LONGEST_INTEGER
 
 
+# The arithmetic rules of the grammar -> the operator they stand for.
+_ARITHMETIC = {"add": "+", "sub": "-", "mul": "*", "div": "/", "pow": "^"}
+
+
 # ---------------------------------------------------------------------------------------------- tree -> AST
 class _Builder:
     """Turns one line's Lark tree into an `ast` statement. Lark lines are 1; `number` is the file line."""
@@ -284,39 +288,36 @@ class _Builder:
 
     # statements
     def statement(self, tree: Tree) -> ast.Statement | None:
-        kind = tree.data
-        if kind == "signal_decl":
-            name, size, lo, hi = tree.children
-            return ast.SignalDecl(
-                self.name(name), self.size(size), self.real(lo), self.real(hi), self.span(tree), self.span(name)
+        span = self.span(tree)
+        match tree.data, tree.children:
+            case "signal_decl", [name, size, lo, hi]:
+                return ast.SignalDecl(self.name(name), self.size(size), self.real(lo), self.real(hi), span,
+                                      self.span(name))
+            case "fulfillment_decl", [*names, definition]:
+                return self.fulfillments(names, definition, span)
+            case "let_decl", [name, formula]:
+                return ast.LetDecl(self.name(name), self.formula(formula), span, self.span(name))
+            case "utility_decl", [formula]:
+                return ast.UtilityDecl(self.formula(formula), span)
+            case "param_decl", [name, value]:
+                return ast.ParamDecl(self.name(name), self.real(value), span, self.span(name))
+        raise AssertionError(f"unhandled statement {tree.data}")  # pragma: no cover
+
+    def fulfillments(self, names: list[Tree], definition, span: Span) -> ast.Statement:
+        """`fulfillment a, b[3]` (several caller-supplied ones) or `fulfillment a = expr` (one definition)."""
+        expr = self.real(definition) if definition is not None else None
+        if expr is not None and len(names) > 1:
+            self.diagnostics.error(
+                "FPL001",
+                self.span(names[1]),
+                "a fulfillment with a definition declares one name",
+                hint="write one `fulfillment name = …` line per definition",
             )
-        if kind == "fulfillment_decl":
-            *names, definition = tree.children
-            expr = self.real(definition) if definition is not None else None
-            if expr is not None and len(names) > 1:
-                self.diagnostics.error(
-                    "FPL001",
-                    self.span(names[1]),
-                    "a fulfillment with a definition declares one name",
-                    hint="write one `fulfillment name = …` line per definition",
-                )
-            decls = []
-            for declared in names:
-                name, size = declared.children
-                decls.append(
-                    ast.FulfillmentDecl(self.name(name), self.size(size), expr, self.span(tree), self.span(name))
-                )
-            return decls[0] if len(decls) == 1 else _Group(tuple(decls))
-        if kind == "let_decl":
-            name, formula = tree.children
-            return ast.LetDecl(self.name(name), self.formula(formula), self.span(tree), self.span(name))
-        if kind == "utility_decl":
-            (formula,) = tree.children
-            return ast.UtilityDecl(self.formula(formula), self.span(tree))
-        if kind == "param_decl":
-            name, value = tree.children
-            return ast.ParamDecl(self.name(name), self.real(value), self.span(tree), self.span(name))
-        raise AssertionError(f"unhandled statement {kind}")  # pragma: no cover
+        decls = []
+        for declared in names:
+            name, size = declared.children
+            decls.append(ast.FulfillmentDecl(self.name(name), self.size(size), expr, span, self.span(name)))
+        return decls[0] if len(decls) == 1 else _Group(tuple(decls))
 
     def name(self, token: Token) -> str:
         # The contextual lexer reads a keyword as a NAME where no keyword can stand (`fulfillment and`).
@@ -335,110 +336,90 @@ class _Builder:
     def real(self, tree) -> ast.RealExpr:
         if isinstance(tree, Token):  # pragma: no cover - all real atoms are aliased rules
             return ast.Name(str(tree), self.span(tree))
-        kind, children, span = tree.data, tree.children, self.span(tree)
-        if kind == "number":
-            (token,) = children
-            # An overflowing number here (`1e999`) is the checker's to report: as a signal range bound it is an
-            # unbounded range (FPL031, with advice), elsewhere FPL004.
-            return ast.Number(float(token), str(token), span)
-        if kind == "name":
-            (token,) = children
-            return ast.Name(str(token), span)
-        if kind == "index":
-            name, index = children
-            return ast.Index(str(name), _integer(str(index)), span, self.span(index))
-        if kind == "call":
-            name, *args = children
-            args = tuple(self.real(a) for a in args if a is not None)
-            return ast.Call(str(name), args, span, self.span(name))
-        if kind == "neg":
-            (operand,) = children
-            return ast.Unary("-", self.real(operand), span)
-        if kind == "unary":  # unary plus
-            return self.real(children[0])
-        ops = {"add": "+", "sub": "-", "mul": "*", "div": "/", "pow": "^"}
-        if kind in ops:
-            left, right = children
-            return ast.Binary(ops[kind], self.real(left), self.real(right), span)
-        raise AssertionError(f"unhandled real expression {kind}")  # pragma: no cover
+        span = self.span(tree)
+        match tree.data, tree.children:
+            case "number", [token]:
+                # An overflowing number here (`1e999`) is the checker's to report: as a signal range bound it is
+                # an unbounded range (FPL031, with advice), elsewhere FPL004.
+                return ast.Number(float(token), str(token), span)
+            case "name", [token]:
+                return ast.Name(str(token), span)
+            case "index", [name, index]:
+                return ast.Index(str(name), _integer(str(index)), span, self.span(index))
+            case "call", [name, *args]:
+                return ast.Call(str(name), tuple(self.real(a) for a in args if a is not None), span, self.span(name))
+            case "neg", [operand]:
+                return ast.Unary("-", self.real(operand), span)
+            case "unary", [operand, *_]:  # unary plus
+                return self.real(operand)
+            case kind, [left, right] if kind in _ARITHMETIC:
+                return ast.Binary(_ARITHMETIC[kind], self.real(left), self.real(right), span)
+        raise AssertionError(f"unhandled real expression {tree.data}")  # pragma: no cover
 
     # formulas
     def formula(self, tree) -> ast.Formula:
-        kind, children, span = tree.data, tree.children, self.span(tree)
-        if kind == "ref":
-            (token,) = children
-            return ast.Ref(str(token), span)
-        if kind == "element":
-            name, index = children
-            return ast.Element(str(name), _integer(str(index)), span, self.span(index))
-        if kind == "constant":
-            (token,) = children
-            return ast.Constant(self.finite(str(token), span), str(token), span)
-        if kind == "negate":
-            _, operand = children
-            return ast.Not(self.formula(operand), span)
-        if kind == "emphasize":
-            operand, exponent = children
-            powers = [_compact(str(t)) for t in exponent.children]
-            k_span = self.span(exponent)
-            names = [t for t in exponent.children if t.type == "NAME"]
-            if names:
-                if len(powers) > 1:
-                    self.diagnostics.error(
-                        "FPL001", self.span(names[0]), "a parameter is an emphasis exponent on its own",
-                        label="`φ^k` takes one number or one parameter here",
-                        hint=f"declare the whole exponent as a parameter, e.g. `param k = {'^'.join(powers)}`, "
-                        "and write `φ^k`")
-                return ast.Emphasis(self.formula(operand), math.nan, powers[0] if len(powers) == 1 else
-                                    "^".join(powers), span, k_span, str(names[0]))
-            values = [self.finite(t, k_span) for t in powers]
-            k = values[-1]
-            for base in reversed(values[:-1]):  # right to left: a^2^3 = a^(2^3)
-                try:
-                    k = base**k
-                except (OverflowError, ZeroDivisionError):
-                    k = math.inf  # the checker reports k = inf as not finite (FPL103)
-                if isinstance(k, complex):  # a negative base to a fractional power: no real k
-                    k = math.nan
-            return ast.Emphasis(self.formula(operand), k, "^".join(powers), span, k_span)
-        if kind == "offset":
-            operand, delta = children
-            text = _compact(str(delta)[1:])
-            if text[:1].isalpha() or text[:1] == "_":  # `]_d`: a parameter's name
-                return ast.Offset(self.formula(operand), math.nan, text, span, self.span(delta), text)
-            return ast.Offset(self.formula(operand), self.finite(text, self.span(delta)), text, span, self.span(delta))
-        if kind in ("and_call", "or_call"):
-            op, *operands = children
-            p, p_text, p_param = self.param(op)
-            return ast.PowerMean(
-                "and" if kind == "and_call" else "or",
-                p,
-                p_text,
-                tuple(self.formula(o) for o in operands),
-                "call",
-                span,
-                (self.span(op),),
-                p_param,
-            )
-        if kind in ("and_chain", "or_chain"):
-            operands = [self.formula(c) for c in children[0::2]]
-            ops = children[1::2]
-            params = [self.param(op) for op in ops]
-            # Two parameters are different p's even when their defaults agree: a run may set one of them.
-            if len({p if name is None else name for p, _, name in params}) > 1:
-                self.mixed_chain(kind, operands, ops, params)
-            p, p_text, p_param = params[0]
-            return ast.PowerMean(
-                "and" if kind == "and_chain" else "or",
-                p,
-                p_text,
-                tuple(operands),
-                "infix",
-                span,
-                tuple(self.span(op) for op in ops),
-                p_param,
-            )
-        raise AssertionError(f"unhandled formula {kind}")  # pragma: no cover
+        span = self.span(tree)
+        match tree.data, tree.children:
+            case "ref", [token]:
+                return ast.Ref(str(token), span)
+            case "element", [name, index]:
+                return ast.Element(str(name), _integer(str(index)), span, self.span(index))
+            case "constant", [token]:
+                return ast.Constant(self.finite(str(token), span), str(token), span)
+            case "negate", [_, operand]:
+                return ast.Not(self.formula(operand), span)
+            case "emphasize", [operand, exponent]:
+                return self.emphasis(operand, exponent, span)
+            case "offset", [operand, delta]:
+                text = _compact(str(delta)[1:])
+                if text[:1].isalpha() or text[:1] == "_":  # `]_d`: a parameter's name
+                    return ast.Offset(self.formula(operand), math.nan, text, span, self.span(delta), text)
+                return ast.Offset(self.formula(operand), self.finite(text, self.span(delta)), text, span,
+                                  self.span(delta))
+            case ("and_call" | "or_call") as kind, [op, *operands]:
+                p, p_text, p_param = self.param(op)
+                return ast.PowerMean("and" if kind == "and_call" else "or", p, p_text,
+                                     tuple(self.formula(o) for o in operands), "call", span, (self.span(op),), p_param)
+            case ("and_chain" | "or_chain") as kind, children:
+                return self.chain(kind, children, span)
+        raise AssertionError(f"unhandled formula {tree.data}")  # pragma: no cover
+
+    def emphasis(self, operand: Tree, exponent: Tree, span: Span) -> ast.Emphasis:
+        """`φ^k`, `φ^k1^k2` (right to left: a^2^3 = a^(2^3)) or `φ^name` (a parameter, on its own)."""
+        powers = [_compact(str(t)) for t in exponent.children]
+        k_span = self.span(exponent)
+        names = [t for t in exponent.children if t.type == "NAME"]
+        if names:
+            if len(powers) > 1:
+                self.diagnostics.error(
+                    "FPL001", self.span(names[0]), "a parameter is an emphasis exponent on its own",
+                    label="`φ^k` takes one number or one parameter here",
+                    hint=f"declare the whole exponent as a parameter, e.g. `param k = {'^'.join(powers)}`, "
+                    "and write `φ^k`")
+            return ast.Emphasis(self.formula(operand), math.nan, powers[0] if len(powers) == 1 else
+                                "^".join(powers), span, k_span, str(names[0]))
+        values = [self.finite(t, k_span) for t in powers]
+        k = values[-1]
+        for base in reversed(values[:-1]):  # right to left: a^2^3 = a^(2^3)
+            try:
+                k = base**k
+            except (OverflowError, ZeroDivisionError):
+                k = math.inf  # the checker reports k = inf as not finite (FPL103)
+            if isinstance(k, complex):  # a negative base to a fractional power: no real k
+                k = math.nan
+        return ast.Emphasis(self.formula(operand), k, "^".join(powers), span, k_span)
+
+    def chain(self, kind: str, children: list, span: Span) -> ast.PowerMean:
+        """`a ∧^p b ∧^p c`: one power mean over the operands; every operator in the chain has the same p."""
+        operands = [self.formula(c) for c in children[0::2]]
+        ops = children[1::2]
+        params = [self.param(op) for op in ops]
+        # Two parameters are different p's even when their defaults agree: a run may set one of them.
+        if len({p if name is None else name for p, _, name in params}) > 1:
+            self.mixed_chain(kind, operands, ops, params)
+        p, p_text, p_param = params[0]
+        return ast.PowerMean("and" if kind == "and_chain" else "or", p, p_text, tuple(operands), "infix", span,
+                             tuple(self.span(op) for op in ops), p_param)
 
     def param(self, op: Tree) -> tuple[float, str, str | None]:
         """(p, its text, the parameter's name when p is one) of a power-mean operator."""
@@ -471,12 +452,13 @@ class _Builder:
 
 
 def _short(formula: ast.Formula) -> str:
-    if isinstance(formula, ast.Ref):
-        return formula.id
-    if isinstance(formula, ast.Element):
-        return f"{formula.id}[{formula.index}]"
-    if isinstance(formula, ast.Constant):
-        return formula.text
+    match formula:
+        case ast.Ref(id=name):
+            return name
+        case ast.Element(id=name, index=index):
+            return f"{name}[{index}]"
+        case ast.Constant(text=text):
+            return text
     return "…"
 
 

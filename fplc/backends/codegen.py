@@ -134,39 +134,43 @@ class _Formulas:
         return result
 
     def _value(self, node) -> str | float:
-        if isinstance(node, ir.Leaf):
-            return f"x{node.index}"
-        if isinstance(node, ir.Const):
-            return float(node.value)
-        if isinstance(node, ir.Let):
-            start = len(self.lines)
-            body = self.capped(self.value(node.body))  # a let is reported as a node: in [0, 1]
-            if isinstance(body, float):
-                return body
-            name = f"let_{node.name}"
-            if (body.startswith("t") and len(self.lines) > start and self.lines[-1].startswith(f"{body} = ")):
-                # The let names the line that computes its body, rather than copying it — only a line written for
-                # this let: a temporary computed before (the same subformula elsewhere, shared through
-                # `self.values`) may already be held by a caller that is still building its operands.
-                self.lines[-1] = name + self.lines[-1][len(body):]
-                self.values = {k: name if v == body else v for k, v in self.values.items()}
-                self.negations = {(name if k == body else k): (name if v == body else v)
-                                  for k, v in self.negations.items()}
-            else:
-                self.lines.append(f"{name} = {body}")
-            return name
-        if isinstance(node, ir.Not):
-            return self.negate(self.value(node.operand))
-        if isinstance(node, ir.Offset):
-            return self.offset(node)
-        if isinstance(node, ir.Emphasis):
-            operand = self.value(node.operand)
-            if isinstance(operand, float):
-                return operand**node.k
-            return self.temp(f"_emph({operand}, {_literal(node.k)})", loose=operand in self.loose)
-        if isinstance(node, ir.Mean):
-            return self.mean(node)
+        match node:
+            case ir.Leaf(index=index):
+                return f"x{index}"
+            case ir.Const(value=value):
+                return float(value)
+            case ir.Let():
+                return self.let(node)
+            case ir.Not(operand=operand):
+                return self.negate(self.value(operand))
+            case ir.Offset():
+                return self.offset(node)
+            case ir.Emphasis(operand=operand, k=k):
+                value = self.value(operand)
+                if isinstance(value, float):
+                    return value**k
+                return self.temp(f"_emph({value}, {_literal(k)})", loose=value in self.loose)
+            case ir.Mean():
+                return self.mean(node)
         raise TypeError(f"the code generator has no rule for {type(node).__name__}")  # pragma: no cover
+
+    def let(self, node: ir.Let) -> str | float:
+        start = len(self.lines)
+        body = self.capped(self.value(node.body))  # a let is reported as a node: in [0, 1]
+        if isinstance(body, float):
+            return body
+        name = f"let_{node.name}"
+        if (body.startswith("t") and len(self.lines) > start and self.lines[-1].startswith(f"{body} = ")):
+            # The let names the line that computes its body, rather than copying it — only a line written for
+            # this let: a temporary computed before (the same subformula elsewhere, shared through
+            # `self.values`) may already be held by a caller that is still building its operands.
+            self.lines[-1] = name + self.lines[-1][len(body):]
+            self.values = {k: name if v == body else v for k, v in self.values.items()}
+            self.negations = {(name if k == body else k): (name if v == body else v)
+                              for k, v in self.negations.items()}
+        else:
+            self.lines.append(f"{name} = {body}")
+        return name
 
     def offset(self, node: ir.Offset) -> str | float:
         operand, delta = self.value(node.operand), node.delta
@@ -280,17 +284,17 @@ class _Reals:
             from ..evaluate import real_value
 
             return float(real_value(node, {}))
-        if isinstance(node, ir.Signal):
-            return self.signal(node.name)
-        if isinstance(node, ir.SignalElement):
-            return f"{self.signal(node.name)}[..., {node.index}]"
-        if isinstance(node, ir.Unary):
-            return NEGATION.code.format(self.operand(node.operand, node.size))
-        if isinstance(node, ir.Binary):
-            left, right = self.operand(node.left, node.size), self.operand(node.right, node.size)
-            return OPERATORS[node.op].code.format(left, right)
-        if isinstance(node, ir.Call):
-            return self.call(node)
+        match node:
+            case ir.Signal(name=name):
+                return self.signal(name)
+            case ir.SignalElement(name=name, index=index):
+                return f"{self.signal(name)}[..., {index}]"
+            case ir.Unary(operand=operand, size=size):
+                return NEGATION.code.format(self.operand(operand, size))
+            case ir.Binary(op=op, left=left, right=right, size=size):
+                return OPERATORS[op].code.format(self.operand(left, size), self.operand(right, size))
+            case ir.Call():
+                return self.call(node)
         raise TypeError(f"the code generator has no rule for {type(node).__name__}")  # pragma: no cover
 
     def operand(self, node, size: int | None) -> str:

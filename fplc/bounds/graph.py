@@ -90,10 +90,11 @@ RULES: Mapping[type, Rule] = MappingProxyType({
 
 
 def _key(node):
-    if isinstance(node, ir.Leaf):
-        return ("leaf", node.index)
-    if isinstance(node, ir.Let):
-        return ("let", node.name)
+    match node:
+        case ir.Leaf(index=index):
+            return ("leaf", index)
+        case ir.Let(name=name):
+            return ("let", name)
     return ("id", id(node))
 
 
@@ -140,10 +141,11 @@ class FormulaGraph:
             self.children.append(tuple(memo[_key(kid)] for kid in kids))
             self._rules.append(rule)
             self._ops.append(rule.forward(node))
-            if isinstance(node, ir.Leaf):
-                self.leaf_node[node.index] = nid
-            elif isinstance(node, ir.Let):
-                self.let_node[node.name] = nid
+            match node:
+                case ir.Leaf(index=index):
+                    self.leaf_node[index] = nid
+                case ir.Let(name=name):
+                    self.let_node[name] = nid
             self.order.append(nid)
         return memo[_key(root)]
 
