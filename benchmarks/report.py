@@ -1,11 +1,19 @@
-"""Turn whatever sweep results exist into docs/benchmarks.md and the plots in benchmarks/results/.
+"""Turn the sample-efficiency results into docs/benchmarks.md and the plots in benchmarks/results/.
 
-    .venv/bin/python benchmarks/report.py            # reads benchmarks/results/runs/*.json
+    .venv/bin/python benchmarks/report.py            # benchmarks/results/runs/*.json and sweeps/sample-efficiency/
+    .venv/bin/python benchmarks/report.py --mark-interrupted --sweep-dir /data/sweeps/sample-efficiency
+
+Two sources, in one format (fplc.sweep.evaluation): the legacy harness's run JSONs
+(`benchmarks/results/runs/<env>__<algo>__s<seed>.json`, read as they are) and the `result.json` of every trial of
+the benchmark's sweep (`benchmarks/sample_efficiency.py` runs it; its trials have the same names). Where both
+hold the same (env, algorithm, seed), the sweep's trial counts once it is finished (or interrupted with
+evaluations), the legacy run otherwise.
 
 Steps-to-threshold of a run is the env step of its first evaluation whose mean return (10 deterministic
 episodes) is >= the threshold. A finished run that never gets there is a FAILURE: it stays in the seed count and
 in the median, as +inf (a median that lands on a failure prints as "> budget"), and lowers the success rate — it is
-never dropped. Runs still in progress are left out of the table (they have not failed yet) and listed apart.
+never dropped. Runs still in progress are left out of the table (they have not failed yet) and listed apart. The
+statistics (median, bootstrap interval) are `fplc.sweep.report`'s, the same as `fplc sweep report`'s.
 """
 
 from __future__ import annotations
@@ -19,8 +27,12 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
+from fplc.sweep import report as sweep_report
+from fplc.sweep.evaluation import RESULT_FILE
+
 ROOT = Path(__file__).resolve().parent.parent
 RUNS_DIR = ROOT / "benchmarks" / "results" / "runs"
+SWEEP_DIR = ROOT / "sweeps" / "sample-efficiency"  # benchmarks/sample_efficiency.py's default results
 PLOTS_DIR = ROOT / "benchmarks" / "results"
 DOC = ROOT / "docs" / "benchmarks.md"
 
@@ -77,12 +89,14 @@ PAPER = {
 
 
 # ------------------------------------------------------------------------------------------ the logic (tested)
+def _rows(evals: list[dict]) -> list[tuple[int, float, None]]:
+    return [(int(r["step"]), float(r["mean"]), None) for r in sorted(evals, key=lambda r: r["step"])]
+
+
 def steps_to_threshold(evals: list[dict], threshold: float) -> int | None:
     """Step of the first evaluation with mean >= threshold, or None if there is none."""
-    for row in sorted(evals, key=lambda r: r["step"]):
-        if row["mean"] >= threshold:
-            return int(row["step"])
-    return None
+    step = sweep_report.steps_to_threshold(_rows(evals), threshold)
+    return None if math.isinf(step) else int(step)
 
 
 @dataclass(frozen=True)
@@ -108,7 +122,18 @@ def median_with_failures(values: list[int | None]) -> float:
     """Median where a failure (None) counts as +inf: a failure is slower than any success, not missing data."""
     if not values:
         return float("nan")
-    return float(statistics.median([math.inf if v is None else float(v) for v in values]))
+    return sweep_report.median([math.inf if v is None else float(v) for v in values])
+
+
+def median_interval(values: list[int | None], budget: int, reps: int = 2000) -> tuple[float, float]:
+    """95 % bootstrap interval of the median with failures (fplc.sweep.report.interval); a bound that is a
+    failure (or half one: an even count's middle pair) is +inf."""
+    if not values:
+        return float("nan"), float("nan")
+    slowest = max((float(v) for v in values if v is not None), default=0.0)
+    big = 10.0 * max(budget, slowest) + 1.0  # the bootstrap needs numbers: a failure is a stand-in above all
+    low, high = sweep_report.interval([big if v is None else float(v) for v in values], sweep_report.median, reps)
+    return tuple(math.inf if b > slowest else b for b in (low, high))
 
 
 def summarize(runs: list[dict], env: str, algo: str, threshold: float) -> Summary:
@@ -124,7 +149,7 @@ def summarize(runs: list[dict], env: str, algo: str, threshold: float) -> Summar
     ok = [s for s in steps if s is not None]
     unfinished = sum(1 for r in stopped if steps_to_threshold(r["evals"], threshold) is None)
     return Summary(env, algo, threshold, len(counted), len(ok), median_with_failures(steps),
-                   float(statistics.median(ok)) if ok else float("nan"),
+                   sweep_report.median(ok) if ok else float("nan"),
                    min((int(r["steps"]) for r in counted), default=0), tuple(steps),
                    tuple(r["seed"] for r in counted), unfinished)
 
@@ -203,16 +228,18 @@ def nofpl_rows(runs: list[dict], env: str) -> list[dict]:
     return rows
 
 
-def mark_interrupted(runs_dir: Path) -> list[Path]:
-    """Status "running" -> "interrupted" for the run JSONs whose writing process (this host, its pid) is gone:
-    the sweep was ended before those runs finished. Returns the files changed."""
+def mark_interrupted(runs_dir: Path, sweep_dirs: list[Path] = ()) -> list[Path]:
+    """Status "running" -> "interrupted" for the run JSONs (and the sweep trials' result.json files) whose
+    writing process (this host, its pid) is gone: the sweep was ended before those runs finished. Returns the
+    files changed."""
     import os
     import socket
 
     from fplc.files import atomic_write
 
     changed = []
-    for path in sorted(Path(runs_dir).glob("*.json")):
+    paths = sorted(Path(runs_dir).glob("*.json")) + [p for d in sweep_dirs for p in sorted(Path(d).glob(f"*/{RESULT_FILE}"))]
+    for path in paths:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except ValueError:
@@ -232,16 +259,30 @@ def mark_interrupted(runs_dir: Path) -> list[Path]:
     return changed
 
 
-def load_runs(runs_dir: Path) -> list[dict]:
+def _read_runs(paths) -> list[dict]:
     runs = []
-    for path in sorted(Path(runs_dir).glob("*.json")):
+    for path in paths:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
-        except ValueError:
+        except (OSError, ValueError):
             continue
-        if {"env", "algo", "seed", "evals"} <= set(data):
+        if isinstance(data, dict) and {"env", "algo", "seed", "evals"} <= set(data):
             runs.append(data)
     return runs
+
+
+def load_runs(runs_dir: Path, sweep_dirs: list[Path] = ()) -> list[dict]:
+    """The legacy run JSONs of `runs_dir` and the result.json of every trial in `sweep_dirs`; one run per (env,
+    algorithm, seed): the sweep's where it is finished or interrupted with evaluations, else the legacy one."""
+    runs = _read_runs(sorted(Path(runs_dir).glob("*.json")))
+    trials = _read_runs(p for d in sweep_dirs for p in sorted(Path(d).glob(f"*/{RESULT_FILE}")))
+    by_key = {(r["env"], r["algo"], r["seed"]): r for r in runs}
+    for trial in trials:
+        key = (trial["env"], trial["algo"], trial["seed"])
+        counted = trial.get("status") == "done" or (trial.get("status") == "interrupted" and trial["evals"])
+        if key not in by_key or counted or by_key[key].get("status") not in ("done", "interrupted"):
+            by_key[key] = trial
+    return list(by_key.values())
 
 
 def format_steps(value: float, budget: int) -> str:
@@ -353,23 +394,34 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
     lines = [
         "# Sample-efficiency benchmark",
         "",
-        "<!-- generated by benchmarks/report.py from benchmarks/results/runs/*.json; edit the script, not this file -->",
+        "<!-- generated by benchmarks/report.py from benchmarks/results/runs/*.json and the benchmark sweep's "
+        "result.json files; edit the script, not this file -->",
         "",
         "The fplc learners (`fplc.runtime`: BPG, FPL-TD3, FPL-SAC and FPL-CrossQ, trained on the env's spec in "
         "`specs/`, and their `--no-fpl` arms) against stable-baselines3 SAC and DDPG and "
         "sb3-contrib TQC and CrossQ with rl-baselines3-zoo hyperparameters (the table and its caveats are in "
         "`benchmarks/sample_efficiency.py`). Every run is evaluated every 1,000 env steps on 10 deterministic "
-        "episodes with fixed seeds, scored by the env's **original** return — BPG included. Steps to threshold "
+        "episodes with fixed seeds, scored by the env's **original** return — BPG included. Every table uses one "
+        "evaluator, the benchmark's: the 10 episodes stepped side by side on `gymnasium.make(env)` with the seeds "
+        "1,000,000 + 1000 · seed + i, the policy run on the batch (`fplc.sweep.evaluation.evaluate`; a sweep's "
+        "`evaluator = \"gymnasium\"`, which the benchmark's sweep file sets; the fplc trainer's own evaluator, "
+        "used for the utility columns, scores the same episodes on the adapter's env). Steps to threshold "
         "is the first evaluation whose mean return reaches the threshold. Runs marked *stopped at threshold* were "
         "ended at that evaluation to save CPU (`--stop-at-threshold`, strictest threshold of the env); the "
         "curves show every run as a thin line (a dot where it stopped, an arrow where it is still running) and the "
         "mean ± std over seeds of the runs that ran their full budget. A run that never reaches it within its "
         "budget is a failure: it counts in `seeds`, lowers `success`, and enters the median as +∞ (`> 20k` means "
-        "the median run did not reach it within 20k steps). One torch thread per run, 2 runs at a time, on a "
-        "shared 2-core CPU machine.",
+        "the median run did not reach it within 20k steps); `median 95% CI` is the percentile bootstrap interval "
+        "of that median (`fplc.sweep.report`, scipy.stats.bootstrap, 2000 resamples), `> 20k` where it reaches a "
+        "failure. One torch thread per run, 2 runs at a time, on a shared 2-core CPU machine.",
         "",
         "Reproduce: `.venv/bin/python benchmarks/sample_efficiency.py --envs <env> --algos bpg,sac,tqc,crossq,ddpg "
-        "--seeds 0-4 --steps <N> --jobs 2`, then `.venv/bin/python benchmarks/report.py`.",
+        "--seeds 0-4 --steps <N> --jobs 2` (a sweep, `fplc sweep` on a local Ray, into `sweeps/sample-efficiency/`; "
+        "the same command again continues it, interrupted trials from their checkpoints), then "
+        "`.venv/bin/python benchmarks/report.py --mark-interrupted` (it reads that sweep's trials and the legacy "
+        "harness's runs in `benchmarks/results/runs/`). Or directly: `fplc sweep "
+        "benchmarks/sweeps/sample_efficiency.toml --max-concurrent 2`, then `.venv/bin/python benchmarks/report.py "
+        "--sweep-dir sweeps/sample-efficiency`.",
         "",
     ]
     for path in plots:
@@ -377,8 +429,8 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
         lines += [f"![steps to threshold (top) and learning curves (bottom)]({rel})", ""]
     lines += ["## Median steps to threshold", "",
               "| env | threshold | algorithm | median steps | success | seeds | budget | median of successes "
-              "| paper |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "| paper | median 95% CI |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for env in envs:
         for threshold in THRESHOLDS[env]:
             summaries = [summarize(runs, env, a, threshold) for a in ALGO_ORDER]
@@ -394,7 +446,8 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                     f"| {env} | {threshold:g} | {ALGO_LABEL.get(s.algo, s.algo)} | {med} | {s.successes}/{s.n} "
                     f"({100 * s.success_rate:.0f}%) | {s.n}{f' ({s.unfinished} stopped unfinished)' if s.unfinished else ''} | {s.budget / 1000:g}k "
                     f"| {format_steps(s.median_of_successes, s.budget)} "
-                    f"| {'' if paper is None else f'{paper / 1000:g}k'} |")
+                    f"| {'' if paper is None else f'{paper / 1000:g}k'} "
+                    f"| [{', '.join(format_steps(b, s.budget) for b in median_interval(list(s.steps), s.budget))}] |")
     lines += ["", "## Per run", "",
               "Steps to the headline threshold per seed (`fail`: not reached within the budget), final evaluation "
               "(mean of the last evaluation) and training throughput (env steps per second of training time, "
@@ -513,18 +566,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", default=str(RUNS_DIR))
     parser.add_argument("--plots-dir", default=str(PLOTS_DIR))
     parser.add_argument("--doc", default=str(DOC))
+    parser.add_argument("--sweep-dir", action="append", default=None,
+                        help=f"a folder of the benchmark's sweep trials (repeatable; default: {SWEEP_DIR.relative_to(ROOT)} "
+                             f"if it exists)")
     parser.add_argument("--mark-interrupted", action="store_true",
                         help="first mark runs whose process is gone as interrupted (counted, see summarize)")
     args = parser.parse_args(argv)
+    if args.sweep_dir is None:
+        sweep_dirs = [SWEEP_DIR] if SWEEP_DIR.is_dir() else []
+    else:
+        sweep_dirs = [Path(d) for d in args.sweep_dir]
+        missing = [str(d) for d in sweep_dirs if not d.is_dir()]
+        if missing:
+            parser.error(f"--sweep-dir: no such folder: {', '.join(missing)}")
     if args.mark_interrupted:
-        for path in mark_interrupted(Path(args.runs_dir)):
-            print(f"interrupted: {path.name}")
-    runs = load_runs(Path(args.runs_dir))
+        for path in mark_interrupted(Path(args.runs_dir), sweep_dirs):
+            print(f"interrupted: {path.parent.name if path.name == RESULT_FILE else path.name}")
+    runs = load_runs(Path(args.runs_dir), sweep_dirs)
     envs = [e for e in ENV_ORDER if any(r["env"] == e for r in runs)]
     plots = plot(runs, envs, Path(args.plots_dir)) if envs else []
     Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
     Path(args.doc).write_text(markdown(runs, envs, plots, Path(args.doc)), encoding="utf-8")
     print(f"{len(runs)} runs -> {args.doc}" + "".join(f", {p}" for p in plots))
+    if sweep_dirs:
+        print("sweep trials from " + ", ".join(str(d) for d in sweep_dirs))
     return 0
 
 

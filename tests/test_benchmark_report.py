@@ -130,86 +130,45 @@ def test_report_writes_table_with_failures(tmp_path):
     assert (tmp_path / "sample_efficiency.png").stat().st_size > 0
 
 
-# ------------------------------------------------------------------------------------------ the sweep's resume rules
+# ------------------------------------------------------------------------------------------ the harness: a sweep
 def test_parse_seeds():
     assert harness.parse_seeds("0-4") == [0, 1, 2, 3, 4]
     assert harness.parse_seeds("0-1,5,1") == [0, 1, 5]
 
 
-def test_run_state_rules():
-    host = socket.gethostname()
-    assert harness.run_state(None, 1000) == "todo"
-    assert harness.run_state({"status": "done", "steps": 20000}, 20000) == "done"
-    assert harness.run_state({"status": "done", "steps": 20000}, 10000) == "done"  # a longer run covers a shorter ask
-    assert harness.run_state({"status": "done", "steps": 10000}, 20000) == "todo"  # budget raised: rerun
-    # A live writer on this host (this test process stands in for it) is left alone; a dead one is restarted.
-    assert harness.run_state({"status": "running", "host": host, "pid": os.getpid()}, 1000) == "busy"
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    assert harness.run_state({"status": "running", "host": host, "pid": dead.pid}, 1000) == "todo"
-    assert harness.run_state({"status": "running", "host": "elsewhere", "pid": os.getpid()}, 1000) == "todo"
+def test_the_old_command_builds_the_benchmark_sweep_and_plans_it(tmp_path, capsys):
+    """`--dry-run` writes the sweep file and has `fplc sweep --resume --dry-run` list its trials, named as the
+    legacy run JSONs; a trial with a result already there is done."""
+    assert harness.main(["--envs", "Pendulum-v1", "--algos", "sac,bpg-utd2", "--seeds", "0", "--steps", "3000",
+                         "--stop-at-threshold", "--out", str(tmp_path), "--dry-run"]) == 0
+    from fplc.sweep import read
 
-
-def test_plan_on_a_fake_run_dir(tmp_path):
-    key = harness.RunKey
-    harness.write_run(harness.run_path(tmp_path, key("Pendulum-v1", "sac", 0)), run(seed=0, means=(-100,) * 20))
-    harness.write_run(harness.run_path(tmp_path, key("Pendulum-v1", "sac", 1)),
-                      run(seed=1, means=(-900,) * 3, steps=20000, status="running", host=socket.gethostname(),
-                          pid=os.getpid()))
-    harness.write_run(harness.run_path(tmp_path, key("Pendulum-v1", "ddpg", 0)),
-                      run(algo="ddpg", seed=0, means=(-900,) * 3, steps=20000, status="running",
-                          host=socket.gethostname(), pid=2**22 + 12345))  # beyond pid_max: a dead writer
-    (tmp_path / "Pendulum-v1__ddpg__s1.json").write_text("{ truncated")  # unreadable: rerun
-    states = dict(harness.plan(tmp_path, ["Pendulum-v1"], ["sac", "ddpg"], [0, 1, 2], lambda env: 20000))
-    assert states == {
-        key("Pendulum-v1", "sac", 0): "done",
-        key("Pendulum-v1", "sac", 1): "busy",
-        key("Pendulum-v1", "ddpg", 0): "todo",
-        key("Pendulum-v1", "ddpg", 1): "todo",
-        key("Pendulum-v1", "sac", 2): "todo",
-        key("Pendulum-v1", "ddpg", 2): "todo",
-    }
-    # Seed-major order: both algorithms get seed 0 before either gets seed 1.
-    order = [k for k, _ in harness.plan(tmp_path, ["Pendulum-v1"], ["sac", "ddpg"], [0, 1], lambda env: 20000)]
-    assert [(k.seed, k.algo) for k in order] == [(0, "sac"), (0, "ddpg"), (1, "sac"), (1, "ddpg")]
-
-
-def test_write_run_is_atomic_and_leaves_no_temp_file(tmp_path):
-    path = harness.run_path(tmp_path, harness.RunKey("Pendulum-v1", "sac", 0))
-    harness.write_run(path, {"a": 1})
-    harness.write_run(path, {"a": 2})
-    assert json.loads(path.read_text()) == {"a": 2}
-    assert [p.name for p in tmp_path.iterdir()] == [path.name]
-
-
-def test_dry_run_reports_the_plan(tmp_path, capsys):
-    harness.write_run(harness.run_path(tmp_path, harness.RunKey("Pendulum-v1", "sac", 0)),
-                      run(seed=0, means=(-100,) * 20))
-    assert harness.main(["--envs", "Pendulum-v1", "--algos", "sac,ddpg", "--seeds", "0", "--steps", "20000",
-                         "--runs-dir", str(tmp_path), "--dry-run"]) == 0
-    out = capsys.readouterr().out
-    assert "done  Pendulum-v1__sac__s0" in out and "todo  Pendulum-v1__ddpg__s0" in out
+    sweep = read(tmp_path / "sample-efficiency" / "sweep.toml")
+    by_name = {t.name: t for t in sweep.trials}
+    assert set(by_name) == {"Pendulum-v1__sac__s0", "Pendulum-v1__bpg-utd2__s0"}
+    utd2 = by_name["Pendulum-v1__bpg-utd2__s0"]
+    assert utd2.learner == "bpg" and utd2.steps == 3000 and utd2.stop_at_threshold and utd2.threshold == -170
+    assert utd2.hyperparameters == {"eval_episodes": 10, "learning_starts": 200, "updates_per_step": 2}
+    assert utd2.evaluator == "gymnasium" and by_name["Pendulum-v1__sac__s0"].learner == "sb3:sac"
+    assert harness.main(["--envs", "Pendulum-v1", "--algos", "sac", "--seeds", "0", "--out", str(tmp_path),
+                         "--name", "full", "--dry-run"]) == 0
+    assert not read(tmp_path / "full" / "sweep.toml").trials[0].stop_at_threshold  # the old default: full curves
 
 
 def test_bad_arguments_are_messages_not_tracebacks(tmp_path, capsys):
-    assert harness.main(["--envs", "CartPole-v1", "--algos", "ppo", "--runs-dir", str(tmp_path)]) == 2
+    assert harness.main(["--envs", "CartPole-v1", "--algos", "ppo", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "unknown env 'CartPole-v1'" in err and "unknown algorithm 'ppo'" in err
+    assert harness.main(["--runs-dir", str(tmp_path), "--dry-run"]) == 2  # retired: says what replaces it
+    assert "--runs-dir is retired" in (err := capsys.readouterr().err) and "--out" in err
+    assert harness.main(["--seeds", "x", "--out", str(tmp_path)]) == 2
+    assert harness.main(["--jobs", "0", "--out", str(tmp_path)]) == 2
+    assert not any(tmp_path.iterdir())  # nothing was written
 
 
 def test_hyperparameter_table_covers_every_baseline_and_env():
     for algo in ("sac", "tqc", "crossq", "ddpg"):
         assert set(harness.HYPERPARAMS[algo]) == set(harness.ENVS)
-
-
-def test_zoo_linear_schedule_follows_the_zoo_horizon():
-    pytest.importorskip("stable_baselines3")
-    model, recorded = harness.sb3_model("sac", "LunarLanderContinuous-v3", 0, 60_000)
-    schedule = model.lr_schedule
-    assert recorded["learning_rate"] == ["lin", 7.3e-4, 500_000]
-    # After all 60k of our steps the zoo's 5e5-step schedule has decayed by 12%, not to zero.
-    assert schedule(1.0) == pytest.approx(7.3e-4)
-    assert schedule(0.0) == pytest.approx(7.3e-4 * (1 - 60_000 / 500_000))
 
 
 def test_ablation_rows_average_final_metrics_over_finished_seeds():
@@ -224,14 +183,6 @@ def test_ablation_rows_average_final_metrics_over_finished_seeds():
     assert row["algo"] == "bpg-afv0" and row["n"] == 2
     assert row["eval/return"] == pytest.approx((1500.0, 500.0, 2))
     assert row["fq_fv_abs_error"] == pytest.approx((0.5, 0.1, 2))
-
-
-def test_a_run_stopped_at_threshold_only_satisfies_a_stopping_sweep():
-    stopped = {"status": "done", "steps": 20000, "stopped_at": 4000}
-    assert harness.run_state(stopped, 20000, stop_at_threshold=True) == "done"
-    assert harness.run_state(stopped, 20000) == "todo"  # a full-curve sweep redoes it
-    full = {"status": "done", "steps": 20000, "stopped_at": None}
-    assert harness.run_state(full, 20000, stop_at_threshold=True) == "done"
 
 
 def test_stop_thresholds_are_the_reports_strictest():
@@ -262,7 +213,9 @@ def test_evaluator_sums_the_envs_reward_terms():
     import numpy as np
 
     components: dict = {}
-    returns = harness.evaluate(lambda obs: np.zeros((len(obs), 2)), "Reacher-v5", [0, 1], components)
+    from fplc.sweep import evaluation
+
+    returns = evaluation.evaluate(lambda obs: np.zeros((len(obs), 2)), "Reacher-v5", [0, 1], components)
     assert set(components) >= {"reward_dist", "reward_ctrl"}
     assert components["reward_ctrl"] == 0.0  # zero torque costs nothing
     # Reacher's reward is exactly the sum of its two terms.
@@ -299,6 +252,46 @@ def test_mark_interrupted_changes_only_runs_whose_process_is_gone(tmp_path):
         data = run(seed=0, means=(-900,), status=status)
         data.update(host=socket.gethostname(), pid=pid)
         (tmp_path / f"{name}.json").write_text(json.dumps(data))
-    assert [p.name for p in report.mark_interrupted(tmp_path)] == ["a.json"]
+    trial = tmp_path / "sweep" / "Pendulum-v1__sac__s0"  # a sweep trial's result.json, its worker gone
+    trial.mkdir(parents=True)
+    data = run(seed=0, means=(-900,), status="running")
+    data.update(host=socket.gethostname(), pid=gone.pid)
+    (trial / "result.json").write_text(json.dumps(data))
+    changed = report.mark_interrupted(tmp_path, [tmp_path / "sweep"])
+    assert [p.name for p in changed] == ["a.json", "result.json"]
     statuses = {p.stem: json.loads(p.read_text())["status"] for p in tmp_path.glob("*.json")}
     assert statuses == {"a": "interrupted", "b": "running", "c": "done"}
+    assert json.loads((trial / "result.json").read_text())["status"] == "interrupted"
+
+
+def test_sweep_trials_and_legacy_runs_are_read_together(tmp_path):
+    legacy = tmp_path / "runs"
+    legacy.mkdir()
+    (legacy / "Pendulum-v1__sac__s0.json").write_text(json.dumps(run(seed=0, means=(-900, -900))))
+    (legacy / "Pendulum-v1__sac__s1.json").write_text(json.dumps(run(seed=1, means=(-900, -100))))
+    sweep = tmp_path / "sweep"
+    for seed, means, status in ((0, (-100, -100), "done"), (1, (-900,), "running"), (2, (-100,), "done")):
+        folder = sweep / f"Pendulum-v1__sac__s{seed}"
+        folder.mkdir(parents=True)
+        (folder / "result.json").write_text(json.dumps(run(seed=seed, means=means, status=status,
+                                                           trial=folder.name)))
+    by_seed = {r["seed"]: r for r in report.load_runs(legacy, [sweep])}
+    assert sorted(by_seed) == [0, 1, 2]
+    assert by_seed[0]["evals"][0]["mean"] == -100  # the finished trial replaces the legacy run
+    assert len(by_seed[1]["evals"]) == 2 and by_seed[1]["status"] == "done"  # a live trial does not
+    doc = tmp_path / "bench.md"
+    assert report.main(["--runs-dir", str(legacy), "--sweep-dir", str(sweep), "--plots-dir", str(tmp_path),
+                        "--doc", str(doc)]) == 0
+    text = doc.read_text()
+    # steps 1000, 2000, 1000: median 1k; the bootstrap's median is 2k in 7/27 of the resamples
+    assert "| Pendulum-v1 | -170 | SAC | **1.0k** | 3/3 (100%) | 3 | 1k | 1.0k |  | [1.0k, 2.0k] |" in text
+    with pytest.raises(SystemExit) as exit_info:  # a missing sweep folder is a usage error, not a traceback
+        report.main(["--runs-dir", str(legacy), "--sweep-dir", str(tmp_path / "nope"), "--doc", str(doc)])
+    assert exit_info.value.code == 2
+
+
+def test_the_median_interval_is_the_shared_bootstrap_and_reaches_failures():
+    assert report.median_interval([1000, 1000, 1000], 3000) == (1000, 1000)
+    low, high = report.median_interval([1000, None, None, 2000, None], 3000, reps=500)
+    assert low <= 2000 and math.isinf(high)  # most runs fail: the interval reaches "> budget"
+    assert report.median_with_failures([1000, None]) == math.inf

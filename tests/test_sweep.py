@@ -109,6 +109,8 @@ def test_two_groups_making_the_same_trial_is_an_error(tmp_path):
     ('name = "../up"\n', r"`name` must be a string of letters"),
     ('name = "x"\nspec = [\n', r"not valid TOML"),
     ('spec = "a.fpl"\n', r"needs a `name"),
+    ('name = "x"\nspec = "a.fpl"\nenv = "E-v1"\nlearner = "bpg"\nseeds = [0]\nevaluator = "gym"\n',
+     r"s\.toml:6:1: `evaluator` must be \"trainer\" or \"gymnasium\""),
 ])
 def test_bad_sweep_files_name_the_line_and_the_fix(tmp_path, text, message):
     with pytest.raises(SweepError, match=message):
@@ -312,6 +314,31 @@ def test_stop_at_threshold_ends_a_trial_at_its_first_evaluation_there(tmp_path):
     assert report.summarize([run], -1e9, reps=100).median_steps == 100
     with pytest.raises(SweepError, match="needs a `threshold`"):
         read(small(tmp_path, name="nothreshold", stop_at_threshold="true", threshold="{}"))
+
+
+def test_a_stopped_trial_continues_when_the_sweep_no_longer_stops_and_keeps_one_curve(tmp_path):
+    """Turning stop_at_threshold off makes a trial that stopped there a trial to resume: it continues from the
+    checkpoint of its stopping step. The gymnasium evaluator's rows (per-episode returns) are in result.json."""
+    stopping = read(small(tmp_path, threshold="-1e9", stop_at_threshold="true", seeds="[0]", steps="300",
+                          evaluator='"gymnasium"'))
+    out = tmp_path / "out"
+    [p] = driver.plan(stopping, out, resume=True)
+    state = trial_mod.run(p.trial, p.folder)
+    assert state["status"] == "done" and state["stopped_at"] == 100
+    assert [p.action for p in driver.plan(stopping, out, resume=True)] == ["done"]
+    full = read(small(tmp_path, name="small2", threshold="-1e9", seeds="[0]", steps="300", evaluator='"gymnasium"'))
+    full.name = stopping.name
+    [p] = driver.plan(full, out, resume=True)
+    assert p.action == "resume"
+    state = trial_mod.run(p.trial, p.folder, resume=True)
+    assert state["status"] == "done" and state["stopped_at"] is None and state["step"] == 300
+    result = json.loads((p.folder / "result.json").read_text())
+    assert [e["step"] for e in result["evals"]] == [100, 200, 300] and result["resumed_at"] == [100]
+    assert result["evaluator"] == "gymnasium" and all(len(e["returns"]) == 1 for e in result["evals"])
+    assert all(0 <= e["utility"] <= 1 for e in result["evals"]) and result["threshold_step"] == 100
+    assert "resuming" in Path(state["log"]).read_text()
+    [run] = report.load(out / "small")
+    assert run.full and [e[1] for e in run.evals] == [e["mean"] for e in result["evals"]]
 
 
 def test_docs_name_every_key_of_a_sweep_file():

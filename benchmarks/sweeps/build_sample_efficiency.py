@@ -13,10 +13,12 @@ hyperparameters they change) and the SB3 / sb3-contrib baselines with the RL Zoo
 so that `fplc sweep report` groups a sweep's trials as it groups the harness's run JSONs. The steps to threshold
 use the harness's headline threshold per env (`STOP_AT`, the first of benchmarks/report.py's).
 
-What the sweep does differently from the harness: an fplc learner is evaluated by the trainer's own evaluator (the
-same episode seeds, 1_000_000 + 1000 * seed + i, on the adapter's env; the env's return and the spec's utility),
-not the harness's batched evaluator of `gymnasium.make(env)`; its trials checkpoint and resume where the harness
-restarts runs from step 0.
+Every trial evaluates as the legacy harness did (`evaluator = "gymnasium"`: the batched evaluator of
+`gymnasium.make(env)`, fplc.sweep.evaluation, with the same episode seeds 1_000_000 + 1000 * seed + i; an fplc
+learner's row also gets the spec's utility from the trainer's evaluator) and writes a result.json in the legacy
+run JSONs' format; unlike the legacy harness, its trials checkpoint and resume (baselines included) where the
+harness restarted runs from step 0. `benchmarks/sample_efficiency.py` calls `build` with its command line's
+envs, algorithms, seeds, budget and evaluation settings.
 """
 
 from __future__ import annotations
@@ -67,11 +69,12 @@ def grid_value(value):
     return [value] if isinstance(value, (list, tuple)) else value
 
 
-def groups(h, envs, algos) -> list[dict]:
+def groups(h, envs, algos, steps: int | None = None) -> list[dict]:
     out = []
     for env in envs:
         for algo in algos:
-            group: dict = {"label": algo, "env": env, "steps": h.DEFAULT_STEPS[env], "threshold": h.STOP_AT[env]}
+            group: dict = {"label": algo, "env": env, "steps": steps or h.DEFAULT_STEPS[env],
+                           "threshold": h.STOP_AT[env]}
             if algo in h.BPG_VARIANTS:
                 variant = dict(h.BPG_VARIANTS[algo])
                 spec = variant.pop("spec", None)
@@ -95,8 +98,11 @@ def groups(h, envs, algos) -> list[dict]:
     return out
 
 
-def build(envs=None, algos=None, seeds: str = "0-4", name: str = "sample-efficiency", folder: Path = OUT.parent) -> str:
-    """The sweep file's text, its spec paths relative to `folder` (where it will be written)."""
+def build(envs=None, algos=None, seeds: str = "0-4", name: str = "sample-efficiency", folder: Path = OUT.parent,
+          steps: int | None = None, eval_every: int = 1000, eval_episodes: int = 10,
+          stop_at_threshold: bool = True) -> str:
+    """The sweep file's text, its spec paths relative to `folder` (where it will be written); `steps` replaces
+    the per-env budgets (`DEFAULT_STEPS`)."""
     h = harness()
     envs = list(envs or h.ENVS)
     algos = list(algos or DEFAULT_ALGOS)
@@ -108,9 +114,10 @@ def build(envs=None, algos=None, seeds: str = "0-4", name: str = "sample-efficie
              "from", "# benchmarks/sample_efficiency.py's tables: edit those (or the builder's arguments), not "
              "this file.", f"name = {toml_value(name)}",
              f"description = {toml_value('fplc learners against SB3 / sb3-contrib baselines (RL Zoo settings)')}",
-             f"seeds = {toml_value(seeds)}", "eval_every = 1000", "stop_at_threshold = true", "",
-             "[hyperparameters]", "eval_episodes = 10", ""]
-    for group in groups(h, envs, algos):  # paths in a sweep file are relative to the file
+             f"seeds = {toml_value(seeds)}", f"eval_every = {toml_value(eval_every)}",
+             f"stop_at_threshold = {toml_value(stop_at_threshold)}", 'evaluator = "gymnasium"', "",
+             "[hyperparameters]", f"eval_episodes = {toml_value(eval_episodes)}", ""]
+    for group in groups(h, envs, algos, steps):  # paths in a sweep file are relative to the file
         group["spec"] = os.path.relpath(ROOT / group["spec"], Path(folder).resolve())
         lines.append("[[group]]")
         hyper = group.pop("hyperparameters", None)

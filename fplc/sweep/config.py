@@ -56,6 +56,8 @@ TRIAL_KEYS: dict[str, str] = {
     "label": "the arm's name in the trial names and the report (default: the learner and its grid values)",
     "threshold": "the return the report's steps-to-threshold counts to: a number, or a table env id -> number",
     "stop_at_threshold": "true: end a trial at its first evaluation reaching the threshold (its curve stops there)",
+    "evaluator": "\"trainer\" (the learner's own evaluation, the default) or \"gymnasium\" (the benchmark's batched "
+                 "evaluator of gymnasium.make(env); fplc.sweep.evaluation)",
     "params": "a table: spec parameter -> value or list of values (`fplc train -P`)",
     "hyperparameters": "a table: hyperparameter -> value or list of values (`fplc train --set`)",
 }
@@ -91,6 +93,7 @@ class Trial:
     hyperparameters: dict = field(default_factory=dict)
     threshold: float | None = None
     stop_at_threshold: bool = False
+    evaluator: str = "trainer"  # fplc.sweep.evaluation.EVALUATORS
 
     @property
     def is_baseline(self) -> bool:
@@ -104,10 +107,12 @@ class Trial:
         return cls(**data)
 
     def definition(self) -> dict:
-        """What makes a trial the same trial on resume (its budget may grow)."""
+        """What makes a trial the same trial on resume: its budget may grow, and its threshold and whether it stops
+        there may change (a trial that stopped at its threshold continues from its checkpoint when the sweep no
+        longer stops there)."""
         data = self.to_dict()
-        data.pop("steps")
-        data.pop("threshold")
+        for key in ("steps", "threshold", "stop_at_threshold"):
+            data.pop(key)
         return data
 
 
@@ -341,6 +346,10 @@ def _trials(merged: dict, base: Path, source: str, path: Path, varying: set[str]
     stop = merged.get("stop_at_threshold", False)
     if not isinstance(stop, bool):
         raise SweepError(f"{where(source, path, 'stop_at_threshold')}: `stop_at_threshold` must be true or false")
+    evaluator = merged.get("evaluator", "trainer")
+    if evaluator not in ("trainer", "gymnasium"):  # fplc.sweep.evaluation.EVALUATORS (this module needs no numpy)
+        raise SweepError(f"{where(source, path, 'evaluator')}: `evaluator` must be \"trainer\" or \"gymnasium\", "
+                         f"got {evaluator!r}")
     for learner in learners:
         if learner.startswith(SB3_PREFIX) and learner[len(SB3_PREFIX):] not in SB3_ALGOS:
             raise SweepError(f"{where(source, path, 'learner')}: unknown baseline {learner!r}; known: "
@@ -372,7 +381,8 @@ def _trials(merged: dict, base: Path, source: str, path: Path, varying: set[str]
                              f"for {env}")
         out.append(Trial(name=name, spec=str(spec_path), env=env, learner=learner, seed=seed, steps=steps,
                          eval_every=eval_every, checkpoint_every=checkpoint_every, no_fpl=no_fpl, arm=arm,
-                         params=pv, hyperparameters=hp, threshold=threshold, stop_at_threshold=stop))
+                         params=pv, hyperparameters=hp, threshold=threshold, stop_at_threshold=stop,
+                         evaluator=evaluator))
     return out
 
 

@@ -58,6 +58,8 @@ def plan(sweep: Sweep, out: str | Path, resume: bool) -> list[Planned]:
                 raise SweepError(f"{folder} was run with other settings ({', '.join(changed)} differ from the sweep "
                                  f"file); a changed trial is a new sweep: give it another `name` (or --out)")
             done = state.get("status") == "done" and int(state.get("step") or 0) >= t.steps
+            if state.get("stopped_at") is not None and not t.stop_at_threshold:
+                done = False  # it stopped at its threshold; this sweep wants the whole curve: continue it
             action = "done" if done else "resume"
         planned.append(Planned(t, folder, action))
     return planned

@@ -17,6 +17,10 @@ over the runs that finished:
 
 Runs still in progress, interrupted or failed (crashed) are listed apart with their log: they have neither
 reached the threshold nor failed to.
+
+A trial's evaluations are read from its result.json (fplc.sweep.evaluation: the evaluator the sweep chose), or
+from its run's metrics.csv for trials from before result.json. `benchmarks/report.py` takes its medians and
+bootstrap intervals from here too.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .evaluation import read as read_result
 from .trial import LOG_FILE, TRIAL_FILE, read_state
 
 REPORT_MD, REPORT_PNG = "report.md", "report.png"
@@ -104,6 +109,10 @@ def _sweep_run(folder: Path) -> Run:
         candidates = [d for d in folder.iterdir() if d.is_dir() and (d / "metrics.csv").is_file()]
         run_dir = max(candidates, key=lambda d: d.stat().st_mtime) if candidates else None
     evals = read_evals(run_dir / "metrics.csv") if run_dir is not None else []
+    result = read_result(folder)
+    if result is not None and result.get("trial") == trial.get("name") and result.get("evals") is not None:
+        # the trial's own record: its evaluator's returns (the benchmark's, with evaluator = "gymnasium")
+        evals = [(int(e["step"]), float(e["mean"]), _float(e.get("utility"))) for e in result["evals"]]
     status = state.get("status", "unknown")
     note = "" if status == "done" else f"{state.get('error') or status} (log: {folder / LOG_FILE})"
     return Run(env=trial.get("env", "?"), arm=trial.get("arm", trial.get("learner", "?")), seed=int(trial.get("seed", 0)),
@@ -123,7 +132,8 @@ def _not_started(folder: Path, seen: set[str]) -> list[Run]:
 
 
 def _benchmark_run(path: Path) -> Run | None:
-    """A run JSON of benchmarks/sample_efficiency.py, in its own format (evals: step, mean, utility)."""
+    """A run JSON of the legacy benchmarks/sample_efficiency.py, in its own format (evals: step, mean, utility);
+    a sweep trial's result.json has the same format."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         evals = [(int(e["step"]), float(e["mean"]), _float(e.get("utility"))) for e in data["evals"]]
