@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
+from torch.optim.adam import adam
 
 from . import learner as _learner_api
 from .learner import LoopConfig, Problem
@@ -218,7 +219,101 @@ def actor_loss(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable):
 
 
 def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> dict:
-    """One gradient step of the critic, then of the actor, then the polyak targets. Returns float metrics."""
+    """One gradient step of the critic, then of the actor, then the polyak targets. Returns float metrics.
+
+    The networks' backward passes are written out (`mlp_forward_saved`, `mlp_backward`) with the kernels autograd
+    would call, in its order, so the weights are bit for bit those of `update_autograd`, the same step through
+    autograd (tests/test_runtime_bpg.py checks it); only the losses and the utility, which act on (batch, n)
+    tensors, go through autograd. It saves autograd's graph of ≈ 40 nodes per backward pass and, with
+    `adam_step`, `Adam.step`'s per-call bookkeeping (measured in docs/performance.md, "Training speed"). Agents
+    whose networks are not this module's `Actor` and `Critic` (a test's stand-in) take `update_autograd`.
+    Parameters' `.grad` is left unset: the gradients go to the optimiser directly."""
+    if not (type(agent.actor) is Actor and type(agent.critic) is Critic and type(agent.actor_target) is Actor
+            and type(agent.critic_target) is Critic):
+        return update_autograd(agent, batch, utility)
+    config = agent.config
+    critic_w, critic_b = agent.critic_params[0::2], agent.critic_params[1::2]
+    actor_w, actor_b = agent.actor_params[0::2], agent.actor_params[1::2]
+    sigmoid = agent.critic.head == "sigmoid"
+    obs = batch["obs"]
+
+    # critic: forward with the layers' inputs kept, the losses through autograd from the head's input, backward
+    with torch.no_grad():
+        next_fq = agent.critic_target(batch["next_obs"], agent.actor_target(batch["next_obs"]))
+        target = (1.0 - config.gamma) * batch["reward"] + config.gamma * (1.0 - batch["terminated"]) * next_fq
+        z, inputs = mlp_forward_saved(critic_w, critic_b, torch.cat([obs, batch["action"]], dim=-1))
+    z.requires_grad_(True)
+    fq = torch.sigmoid(z) if sigmoid else z
+    loss_td = rms_per_objective(target - fq)
+    loss_fv = rms_per_objective(batch["fv"] - fq)
+    loss_c = loss_td + config.alpha_fv * loss_fv
+    (grad_z,) = torch.autograd.grad(loss_c, z)
+    metrics = {"loss/td": loss_td, "loss/fv": loss_fv, "loss/critic": loss_c, "fq/mean": fq.mean()}
+    clip_and_step(agent.critic_opt, agent.critic_params,
+                  mlp_backward(critic_w, inputs, grad_z, weight_grads=True, input_grad=False)[0], config.max_grad_norm)
+
+    # actor: π(s) and FQ(s, π(s)) forward, the utility through autograd, then back through the critic to the action
+    # (no critic weight gradients) and into the actor's weights
+    with torch.no_grad():
+        za, actor_inputs = mlp_forward_saved(actor_w, actor_b, obs)
+        action = torch.tanh(za)
+        z, inputs = mlp_forward_saved(critic_w, critic_b, torch.cat([obs, action], dim=-1))
+    z.requires_grad_(True)
+    fq = torch.sigmoid(z) if sigmoid else z
+    u = utility(fq)
+    loss_a = -u.mean()
+    (grad_z,) = torch.autograd.grad(loss_a, z)
+    _, grad_in = mlp_backward(critic_w, inputs, grad_z, weight_grads=False, input_grad=True)
+    with torch.no_grad():
+        grad_za = torch.ops.aten.tanh_backward(grad_in.narrow(1, obs.shape[1], action.shape[1]), action)
+    clip_and_step(agent.actor_opt, agent.actor_params,
+                  mlp_backward(actor_w, actor_inputs, grad_za, weight_grads=True, input_grad=False)[0],
+                  config.max_grad_norm)
+
+    soft_update(agent.actor_target_params, agent.actor_params, config.polyak)
+    soft_update(agent.critic_target_params, agent.critic_params, config.polyak)
+    metrics.update({"loss/actor": loss_a, "utility": u.mean(), "fq_pi": fq.mean(dim=0)})
+    return float_metrics(metrics)
+
+
+def mlp_forward_saved(weights: list[torch.Tensor], biases: list[torch.Tensor],
+                      x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """`mlp_forward` (call it under no_grad) that also returns every layer's input, for `mlp_backward`: the kernels
+    of F.linear on a batch (addmm with the transposed weight) and of F.relu (clamp_min, here in place on the
+    product's fresh output: the same values)."""
+    inputs = [x]
+    for weight, bias in zip(weights[:-1], biases[:-1]):
+        x = torch.addmm(bias, x, weight.t()).clamp_min_(0.0)
+        inputs.append(x)
+    return torch.addmm(biases[-1], x, weights[-1].t()), inputs
+
+
+@torch.no_grad()
+def mlp_backward(weights: list[torch.Tensor], inputs: list[torch.Tensor], grad: torch.Tensor, weight_grads: bool,
+                 input_grad: bool) -> tuple[list[torch.Tensor] | None, torch.Tensor | None]:
+    """The backward pass of `mlp_forward_saved` from the gradient at its output: ([dW0, db0, dW1, db1, ...] in the
+    parameters' order, or None) and the gradient at its input (or None).
+
+    These are autograd's own formulas for addmm with a transposed weight and for relu (torch's
+    FunctionsManual.cpp `mm_mat1_backward` / `mm_mat2_backward`, `threshold_backward`, and the bias gradient as
+    the engine reduces a broadcast one, a sum over the batch), so each value is bit for bit what
+    `loss.backward()` gives. (Under no_grad: the weights require gradients, and their products must not record
+    a graph of their own.)"""
+    grads: list[torch.Tensor] = []
+    for i in range(len(weights) - 1, -1, -1):
+        if weight_grads:
+            grads.append(grad.sum(0))
+            grads.append(torch.mm(grad.t(), inputs[i]))
+        if i > 0:
+            grad = torch.ops.aten.threshold_backward(torch.mm(grad, weights[i]), inputs[i], 0.0)
+        elif input_grad:
+            grad = torch.mm(grad, weights[0])
+    return (grads[::-1] if weight_grads else None), (grad if input_grad else None)
+
+
+def update_autograd(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> dict:
+    """`update` through autograd: the reference the written-out backward passes are tested against bit for bit,
+    and the path for agents with other networks."""
     config = agent.config
     loss_c, metrics = critic_loss(agent, batch, config)
     step(agent.critic_opt, agent.critic_params, loss_c, config.max_grad_norm)
@@ -231,6 +326,10 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> d
     soft_update(agent.actor_target_params, agent.actor_params, config.polyak)
     soft_update(agent.critic_target_params, agent.critic_params, config.polyak)
     metrics.update(actor_metrics)
+    return float_metrics(metrics)
+
+
+def float_metrics(metrics: dict[str, torch.Tensor]) -> dict:
     out = {}
     for name, value in metrics.items():
         value = value.detach()
@@ -239,19 +338,53 @@ def update(agent: Agent, batch: dict[str, torch.Tensor], utility: Callable) -> d
 
 
 def step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor], loss: torch.Tensor, max_norm: float) -> None:
-    """Backward into `params` only, clip their gradient norm to `max_norm`, take the optimiser step.
+    """Backward into `params` only, then `clip_and_step`."""
+    for p in params:
+        p.grad = None
+    loss.backward(inputs=params)
+    clip_and_step(optimizer, params, [p.grad for p in params], max_norm)
+
+
+def clip_and_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor], grads: list[torch.Tensor],
+                  max_norm: float) -> None:
+    """Clip the norm of `params`' gradients `grads` to `max_norm`, then take the optimiser step.
 
     The clip is torch's `clip_grad_norm_` arithmetic (total 2-norm over all parameters, coefficient
     max_norm / (norm + 1e-6) capped at 1) without its per-call argument handling, which with one thread cost as
     much as the arithmetic on the small actor.
     """
-    for p in params:
-        p.grad = None
-    loss.backward(inputs=params)
-    grads = [p.grad for p in params]
     total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
     torch._foreach_mul_(grads, (max_norm / (total + 1e-6)).clamp(max=1.0))
-    optimizer.step()
+    adam_step(optimizer, params, grads)
+
+
+def adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor], grads: list[torch.Tensor]) -> None:
+    """`optimizer.step()` with `grads` as the gradients of `params`, for an Adam of one parameter group.
+
+    Once Adam's state exists this calls the functional `torch.optim.adam.adam` itself, with the arguments
+    `Adam.step` passes it (read from the group, so a loaded or changed optimiser is honoured): the same kernels
+    on the same tensors, without `step`'s per-call bookkeeping (profiler scope, grad-mode switch, the state
+    walk of `_init_group`), which cost more than the fused kernel on the actor. The first step, and any other
+    kind of optimiser, go through `step()`."""
+    group = optimizer.param_groups[0] if len(optimizer.param_groups) == 1 else None
+    state = optimizer.state
+    if group is None or not isinstance(optimizer, torch.optim.Adam) or group["amsgrad"] or \
+            len(group["params"]) != len(params) or any(a is not b for a, b in zip(group["params"], params)) or \
+            not all(p in state for p in params):
+        for p, g in zip(params, grads):
+            p.grad = g
+        optimizer.step()
+        for p in params:
+            p.grad = None  # as the later steps leave it: no stale gradient held
+        return
+    entries = [state[p] for p in params]
+    beta1, beta2 = group["betas"]
+    adam(params, grads, [e["exp_avg"] for e in entries], [e["exp_avg_sq"] for e in entries], [],
+         [e["step"] for e in entries], amsgrad=False, has_complex=False, beta1=beta1, beta2=beta2, lr=group["lr"],
+         weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"], foreach=group["foreach"],
+         capturable=group["capturable"], differentiable=group["differentiable"], fused=group["fused"],
+         grad_scale=getattr(optimizer, "grad_scale", None), found_inf=getattr(optimizer, "found_inf", None),
+         decoupled_weight_decay=group["decoupled_weight_decay"])
 
 
 @torch.no_grad()

@@ -178,3 +178,53 @@ def test_config_from_a_train_table():
         BPGConfig.from_dict({"batch_size": 10.5})
     with pytest.raises(ValueError, match="critic_head"):
         BPGConfig.from_dict({"critic_head": "tanh"})
+
+
+@pytest.mark.parametrize("head, actor_hidden, critic_hidden, obs_dim, act_dim", [
+    ("sigmoid", (8,), (16, 16), 3, 1), ("linear", (8, 8), (16,), 3, 1), ("sigmoid", (4, 4, 4), (12, 8, 6), 5, 3)])
+def test_written_out_backward_is_bit_identical_to_autograd(head, actor_hidden, critic_hidden, obs_dim, act_dim):
+    """`update` writes the networks' backward passes out and calls Adam's functional kernel itself; it must give
+    exactly autograd's numbers (`update_autograd`) and `Adam.step`'s (`reference_update`): weights, Adam's state
+    and metrics."""
+    config = BPGConfig(actor_hidden=actor_hidden, critic_hidden=critic_hidden, critic_head=head, polyak=0.5)
+    agents = []
+    for _ in range(3):
+        torch.manual_seed(0)
+        agents.append(Agent(obs_dim, act_dim, 2, -np.ones(act_dim), np.ones(act_dim), config))
+    utility = (lambda fq: torch.sqrt(fq[..., 0].clamp(0, 1) * fq[..., 1].clamp(0, 1))) if head == "sigmoid" \
+        else bpg.identity_utility
+    g = torch.Generator().manual_seed(3)
+    for _ in range(12):
+        batch = {"obs": torch.randn(32, obs_dim, generator=g), "next_obs": torch.randn(32, obs_dim, generator=g),
+                 "action": torch.rand(32, act_dim, generator=g) * 2 - 1, "reward": torch.rand(32, 2, generator=g),
+                 "terminated": (torch.rand(32, 1, generator=g) < 0.2).float(), "fv": torch.rand(32, 2, generator=g)}
+        metrics = bpg.update(agents[0], batch, utility)
+        assert metrics == bpg.update_autograd(agents[1], batch, utility)
+        assert metrics["loss/critic"] == reference_update(agents[2], batch, utility)
+    for other in agents[1:]:
+        for a, b in zip(agents[0].parameters(), other.parameters()):
+            assert torch.equal(a, b)
+        for opt in ("actor_opt", "critic_opt"):
+            for a, b in zip(getattr(agents[0], opt).state.values(), getattr(other, opt).state.values()):
+                assert all(torch.equal(a[key], b[key]) for key in ("step", "exp_avg", "exp_avg_sq"))
+
+
+def reference_update(agent, batch, utility) -> float:
+    """BPG's update as it was written before `bpg.update` wrote its backward passes out: autograd's backward,
+    `clip_grad_norm_`'s arithmetic, `Adam.step()`. Returns the critic loss."""
+    def step(optimizer, params, loss):
+        for p in params:
+            p.grad = None
+        loss.backward(inputs=params)
+        grads = [p.grad for p in params]
+        total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+        torch._foreach_mul_(grads, (agent.config.max_grad_norm / (total + 1e-6)).clamp(max=1.0))
+        optimizer.step()
+
+    loss_c, _ = bpg.critic_loss(agent, batch, agent.config)
+    step(agent.critic_opt, agent.critic_params, loss_c)
+    loss_a, _ = bpg.actor_loss(agent, batch, utility)
+    step(agent.actor_opt, agent.actor_params, loss_a)
+    bpg.soft_update(agent.actor_target_params, agent.actor_params, agent.config.polyak)
+    bpg.soft_update(agent.critic_target_params, agent.critic_params, agent.config.polyak)
+    return float(loss_c.detach())
