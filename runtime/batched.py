@@ -12,10 +12,11 @@ acting, evaluation and export read the current weights with no copy. A checkpoin
 learner state in the single-seed format: any seed of a batch resumes, rolls out and plots like any run.
 
 The update is the single-seed `bpg.update` written for a seed axis: per seed the same losses (RMS over that
-seed's batch), the same gradient-norm clip (that seed's total norm) and Adam (torch's fused kernel over each
-seed's slices, with that seed's step count). The only difference is the order in which the batched matrix
-kernels sum, so a seed's weights agree with the single-seed update's to float32 rounding, not bit for bit
-(tests/test_batched.py states the tolerance).
+seed's batch), the same gradient-norm clip (that seed's total norm) and Adam (torch's fused kernel with that
+seed's step counts), and like `bpg.update` it writes the networks' backward passes out, here into buffers kept
+between updates. The only difference is the order in which the batched matrix kernels sum, so a seed's weights
+agree with the single-seed update's to float32 rounding, not bit for bit (tests/test_batched.py states the
+tolerance).
 
 One visible difference in the logs: `Trainer.collect` writes an episode's `train` row before the batched update
 of that step has run (it needs every seed's batch), so the loss columns of a `train` row are those of the
@@ -92,6 +93,42 @@ def stacked_mlp(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
     return x
 
 
+def stacked_forward_saved(params: list[torch.Tensor], x: torch.Tensor, outs: list[torch.Tensor]) -> list[torch.Tensor]:
+    """`stacked_mlp` (call it under no_grad) into the preallocated `outs` (K, B, width) of every layer, hidden
+    ReLUs in place; `outs[-1]` is the head's input. Kept for `stacked_backward`.
+
+    Preallocated because fresh (K, B, 400) tensors on every update were fresh pages from the OS (glibc hands
+    blocks this large back at once): ≈ 2000 page faults per K = 8 update, and the products that first wrote
+    into them ran at half their rate."""
+    layers = len(params) // 2
+    for i in range(layers):
+        torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i], out=outs[i])
+        if i < layers - 1:
+            outs[i].clamp_min_(0.0)
+        x = outs[i]
+    return outs
+
+
+def stacked_backward(params: list[torch.Tensor], x: torch.Tensor, outs: list[torch.Tensor], grad: torch.Tensor,
+                     weight_grads: list[torch.Tensor] | None, scratch: list[torch.Tensor]) -> torch.Tensor:
+    """The backward pass of `stacked_forward_saved` (call it under no_grad) from `grad` (K, B, out) at the head:
+    the weight gradients written into `weight_grads` ([dW0ᵀ, db0, ...] as the parameters, or None to skip them),
+    the hidden layers' gradients into `scratch` (one (K, B, width) per hidden layer). Returns the gradient at
+    the first hidden layer's output (scratch[0]) — the caller takes the input's own columns from it — or `grad`
+    for a network without a hidden layer. The formulas are autograd's for baddbmm and relu."""
+    layers = len(params) // 2
+    for i in range(layers - 1, -1, -1):
+        if weight_grads is not None:
+            torch.bmm((x if i == 0 else outs[i - 1]).transpose(1, 2), grad, out=weight_grads[2 * i])
+            torch.sum(grad, dim=1, out=weight_grads[2 * i + 1])
+        if i > 0:
+            below = scratch[i - 1]
+            torch.bmm(grad, params[2 * i].transpose(1, 2), out=below)
+            torch.ops.aten.threshold_backward.grad_input(below, outs[i - 1], 0.0, grad_input=below)
+            grad = below
+    return grad
+
+
 def per_seed_rms(error: torch.Tensor) -> torch.Tensor:
     """`bpg.rms_per_objective` per seed: error (K, B, n) -> (K,)."""
     return error.square().mean(dim=1).clamp_min(1e-30).sqrt().mean(dim=-1)
@@ -143,16 +180,23 @@ class StackedBPG:
                 for param, stacked in zip(getattr(learner.agent, name), self.nets[name]):
                     param.data = _stacked_layout(stacked.detach()[k])  # a view: (in, out) read as (out, in)
         # Adam's state per optimiser: stacked moments and one step count per (seed, parameter), as a single-seed
-        # fused Adam keeps it; loaded from each learner's own optimiser (a fresh or a resumed one).
+        # fused Adam keeps it (counts as Python floats; see `_adam`); loaded from each learner's own optimiser (a
+        # fresh or a resumed one).
         self.moments = {}
         for opt_name, net in (("actor_opt", "actor_params"), ("critic_opt", "critic_params")):
             shapes = self.nets[net]
             self.moments[opt_name] = ([torch.zeros_like(p, requires_grad=False) for p in shapes],
                                       [torch.zeros_like(p, requires_grad=False) for p in shapes],
-                                      [[torch.tensor(0.0) for _ in shapes] for _ in range(self.k)])
+                                      [[0.0 for _ in shapes] for _ in range(self.k)])
         for k, learner in enumerate(learners):
             self._load_optimisers(k, learner)
         self.queued: dict[int, list[dict]] = {}
+        # the written-out passes' state: buffers for activations and gradients, kept between updates (see
+        # `stacked_forward_saved`)
+        self.grads = {name: [torch.zeros_like(p, requires_grad=False) for p in self.nets[name]]
+                      for name in ("actor_params", "critic_params")}
+        self.work: dict[tuple[str, int], list[torch.Tensor]] = {}
+        self.autograd = compile  # the losses through autograd end to end: the path torch.compile can trace
         self._critic_loss, self._actor_loss, self._policy_fq = self.critic_loss, self.actor_loss, self.policy_fq
         if compile:
             self._critic_loss = torch.compile(self.critic_loss, dynamic=False)
@@ -168,19 +212,28 @@ class StackedBPG:
 
     def update(self, batches: dict[int, dict[str, torch.Tensor]]) -> dict[int, dict]:
         """One `bpg.update` for each seed in `batches` (seed index -> its replay batch), as one computation.
-        Seeds without a batch this step compute on a stand-in batch and are left exactly as they were."""
+        Seeds without a batch this step compute on a stand-in batch and are left exactly as they were.
+
+        The networks' forward and backward passes are written out (`stacked_forward_saved`, `stacked_backward`)
+        into buffers kept from one update to the next, as `bpg.update` writes them for one seed; only the losses
+        and the utility, on (K, B, n) tensors, go through autograd. `compile=True` (or `autograd = True`) takes
+        the path through autograd that torch.compile can trace (`critic_loss`, `actor_loss`)."""
         config, nets, k = self.config, self.nets, self.k
         active = sorted(batches)
         stand_in = batches[active[0]]
         batch = {name: torch.stack([batches.get(i, stand_in)[name] for i in range(k)]) for name in stand_in}
         critic_p, actor_p = nets["critic_params"], nets["actor_params"]
 
-        loss_c, loss_td, loss_fv, fq_mean = self._critic_loss(
-            critic_p, nets["actor_target_params"], nets["critic_target_params"], batch["obs"], batch["action"],
-            batch["reward"], batch["next_obs"], batch["terminated"], batch["fv"])
-        self._step("critic_opt", critic_p, loss_c, config.critic_lr, active)
-        loss_a, fq_pi = self._actor_loss(actor_p, critic_p, batch["obs"])
-        self._step("actor_opt", actor_p, loss_a, config.actor_lr, active)
+        if self.autograd:
+            loss_c, loss_td, loss_fv, fq_mean = self._critic_loss(
+                critic_p, nets["actor_target_params"], nets["critic_target_params"], batch["obs"], batch["action"],
+                batch["reward"], batch["next_obs"], batch["terminated"], batch["fv"])
+            self._step("critic_opt", critic_p, loss_c, config.critic_lr, active)
+            loss_a, fq_pi = self._actor_loss(actor_p, critic_p, batch["obs"])
+            self._step("actor_opt", actor_p, loss_a, config.actor_lr, active)
+        else:
+            loss_c, loss_td, loss_fv, fq_mean = self._critic_step(batch, active)
+            loss_a, fq_pi = self._actor_step(batch["obs"], active)
 
         with torch.no_grad():
             for target_name, source_name in (("actor_target_params", "actor_params"),
@@ -199,6 +252,71 @@ class StackedBPG:
             out[i] = {**dict(zip(names, row[:6])), "fq_pi": row[6:]}
             self.learners[i].u_last = out[i]["utility"]
         return out
+
+    # ------------------------------------------------------------------ the written-out passes
+    def _buffers(self, name: str, params: list[torch.Tensor], rows: int) -> list[torch.Tensor]:
+        """One (K, rows, width) buffer per layer of the network `params`, made on first use and kept."""
+        key = (name, rows)
+        if key not in self.work:
+            self.work[key] = [torch.empty(self.k, rows, params[2 * i].shape[2]) for i in range(len(params) // 2)]
+        return self.work[key]
+
+    def _critic_step(self, batch: dict[str, torch.Tensor], active: list[int]):
+        """`bpg.critic_loss` and the critic's `bpg.step` per seed: (L_TD + α_FV·L_FV, L_TD, L_FV, mean FQ), (K,)."""
+        config, nets = self.config, self.nets
+        critic_p, rows = nets["critic_params"], batch["obs"].shape[1]
+        outs = self._buffers("critic", critic_p, rows)
+        with torch.no_grad():
+            next_obs = batch["next_obs"]
+            next_action = torch.tanh(stacked_forward_saved(nets["actor_target_params"], next_obs, self._buffers(
+                "actor", nets["actor_params"], rows))[-1])
+            next_z = stacked_forward_saved(nets["critic_target_params"], torch.cat([next_obs, next_action], dim=-1),
+                                           outs)[-1]
+            next_fq = torch.sigmoid(next_z) if self.sigmoid else next_z
+            target = (1.0 - config.gamma) * batch["reward"] + config.gamma * (1.0 - batch["terminated"]) * next_fq
+            x = torch.cat([batch["obs"], batch["action"]], dim=-1)
+            stacked_forward_saved(critic_p, x, outs)
+        z = outs[-1].detach().requires_grad_(True)
+        fq = torch.sigmoid(z) if self.sigmoid else z
+        loss_td, loss_fv = per_seed_rms(target - fq), per_seed_rms(batch["fv"] - fq)
+        loss_c = loss_td + config.alpha_fv * loss_fv
+        (grad_z,) = torch.autograd.grad(loss_c.sum(), z)
+        with torch.no_grad():
+            stacked_backward(critic_p, x, outs, grad_z, self.grads["critic_params"],
+                             self._buffers("critic_grad", critic_p, rows))
+        self._clip_and_adam("critic_opt", critic_p, self.grads["critic_params"], config.critic_lr, active)
+        return loss_c.detach(), loss_td.detach(), loss_fv.detach(), fq.detach().mean(dim=(1, 2))
+
+    def _actor_step(self, obs: torch.Tensor, active: list[int]):
+        """`bpg.actor_loss` and the actor's `bpg.step` per seed: (−mean u(FQ(s, π(s))) (K,), mean FQ(s, π(s)))."""
+        nets = self.nets
+        critic_p, actor_p, rows = nets["critic_params"], nets["actor_params"], obs.shape[1]
+        actor_outs, outs = self._buffers("actor", actor_p, rows), self._buffers("critic", critic_p, rows)
+        with torch.no_grad():
+            action = torch.tanh(stacked_forward_saved(actor_p, obs, actor_outs)[-1])
+            x = torch.cat([obs, action], dim=-1)
+            stacked_forward_saved(critic_p, x, outs)
+        z = outs[-1].detach().requires_grad_(True)
+        fq = torch.sigmoid(z) if self.sigmoid else z
+        u = self.utility(fq.reshape(-1, fq.shape[-1])).reshape(fq.shape[0], -1)
+        loss_a = -u.mean(dim=1)
+        (grad_z,) = torch.autograd.grad(loss_a.sum(), z)
+        with torch.no_grad():
+            grad_h = stacked_backward(critic_p, x, outs, grad_z, None, self._buffers("critic_grad", critic_p, rows))
+            # through the critic's first layer to the action's columns only (the observation needs no gradient)
+            first = critic_p[0][:, obs.shape[-1]:, :]
+            grad_action = torch.bmm(grad_h, first.transpose(1, 2))
+            grad_za = torch.ops.aten.tanh_backward(grad_action, action)
+            stacked_backward(actor_p, obs, actor_outs, grad_za, self.grads["actor_params"],
+                             self._buffers("actor_grad", actor_p, rows))
+        self._clip_and_adam("actor_opt", actor_p, self.grads["actor_params"], self.config.actor_lr, active)
+        return loss_a.detach(), fq.detach().mean(dim=1)
+
+    def _clip_and_adam(self, opt_name: str, params: list[torch.Tensor], grads: list[torch.Tensor], lr: float,
+                       active: list[int]) -> None:
+        """`bpg.clip_and_step` per seed: that seed's clip, then `_adam`."""
+        clip_per_seed(grads, self.config.max_grad_norm)
+        self._adam(opt_name, params, grads, lr, active)
 
     def critic_loss(self, critic_p, actor_target_p, critic_target_p, obs, action, reward, next_obs, terminated, fv):
         """`bpg.critic_loss` per seed: (L_TD + α_FV·L_FV, L_TD, L_FV, mean FQ), each of shape (K,)."""
@@ -228,11 +346,28 @@ class StackedBPG:
         """`bpg.step` per seed: gradients of each seed's loss, that seed's clip, Adam over that seed's slices."""
         grads = list(torch.autograd.grad(loss.sum(), params))
         clip_per_seed(grads, self.config.max_grad_norm)
-        exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
-        adam([p.detach()[i] for i in active for p in params], [g[i] for i in active for g in grads],
-             [m[i] for i in active for m in exp_avgs], [v[i] for i in active for v in exp_avg_sqs], [],
-             [s for i in active for s in steps[i]], fused=True, amsgrad=False, beta1=0.9, beta2=0.999, lr=lr,
-             weight_decay=0.0, eps=1e-8, maximize=False)
+        self._adam(opt_name, params, grads, lr, active)
+
+    def _adam(self, opt_name: str, params: list[torch.Tensor], grads: list[torch.Tensor], lr: float,
+              active: list[int]) -> None:
+        """Torch's fused Adam for each active seed: its slices of the stacked weights, moments and gradients, with
+        its own step counts. When every seed takes this step at the same count (the usual case) Adam runs over
+        the stacked tensors whole — the same elementwise arithmetic with the same count, in 2·P tensors instead
+        of 2·K·P: with one thread the fused kernel's per-tensor overhead (reading the count, `_foreach_add_`'s
+        per-tensor fallback on CPU) was 13 % of a K = 8 update."""
+        exp_avgs, exp_avg_sqs, counts = self.moments[opt_name]
+        first = counts[active[0]][0]
+        if len(active) == self.k and all(c == first for seed in counts for c in seed):
+            tensors = ([p.detach() for p in params], grads, exp_avgs, exp_avg_sqs,
+                       [torch.tensor(first) for _ in params])
+        else:
+            tensors = ([p.detach()[i] for i in active for p in params], [g[i] for i in active for g in grads],
+                       [m[i] for i in active for m in exp_avgs], [v[i] for i in active for v in exp_avg_sqs],
+                       [torch.tensor(c) for i in active for c in counts[i]])
+        adam(tensors[0], tensors[1], tensors[2], tensors[3], [], tensors[4], fused=True, amsgrad=False, beta1=0.9,
+             beta2=0.999, lr=lr, weight_decay=0.0, eps=1e-8, maximize=False)
+        for i in active:  # as Adam's float32 count does (it stops growing at 2^24)
+            counts[i] = [float(np.float32(c) + np.float32(1.0)) for c in counts[i]]
 
     # ------------------------------------------------------------------ queued updates (driven by Trainer.collect)
     def queue(self, index: int, batch: dict) -> None:
@@ -259,11 +394,11 @@ class StackedBPG:
         state["networks"] = {name: tensor.clone(memory_format=torch.contiguous_format)
                              for name, tensor in state["networks"].items()}
         for opt_name in ("actor_opt", "critic_opt"):
-            exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
-            seed_steps = steps[index]
+            exp_avgs, exp_avg_sqs, counts = self.moments[opt_name]
+            seed_steps = counts[index]
             state[opt_name] = {
-                "state": {} if float(seed_steps[0]) == 0 else {
-                    i: {"step": seed_steps[i].clone(), "exp_avg": _stacked_layout(exp_avgs[i][index]).contiguous(),
+                "state": {} if seed_steps[0] == 0 else {
+                    i: {"step": torch.tensor(seed_steps[i]), "exp_avg": _stacked_layout(exp_avgs[i][index]).contiguous(),
                         "exp_avg_sq": _stacked_layout(exp_avg_sqs[i][index]).contiguous()}
                     for i in range(len(seed_steps))},
                 "param_groups": state[opt_name]["param_groups"]}
@@ -276,13 +411,13 @@ class StackedBPG:
 
     def _load_optimisers(self, index: int, learner: bpg.Learner) -> None:
         for opt_name in ("actor_opt", "critic_opt"):
-            exp_avgs, exp_avg_sqs, steps = self.moments[opt_name]
+            exp_avgs, exp_avg_sqs, counts = self.moments[opt_name]
             saved = getattr(learner.agent, opt_name).state_dict()["state"]
             for i in range(len(exp_avgs)):
                 entry = saved.get(i)
                 exp_avgs[i][index] = 0.0 if entry is None else _stacked_layout(entry["exp_avg"])
                 exp_avg_sqs[i][index] = 0.0 if entry is None else _stacked_layout(entry["exp_avg_sq"])
-                steps[index][i] = torch.tensor(0.0 if entry is None else float(entry["step"]))
+                counts[index][i] = 0.0 if entry is None else float(entry["step"])
 
 
 class SeedLearner(Learner):

@@ -100,6 +100,27 @@ def test_a_seed_without_a_batch_is_left_exactly_as_it_was():
     assert max(float((a - b).detach().abs().max()) for a, b in pairs) <= WEIGHT_ATOL
 
 
+def test_written_out_passes_agree_with_the_stack_through_autograd():
+    """The stacked update's written-out backward passes against the same update through autograd (the path
+    `compile=True` traces), linear head and three hidden layers included."""
+    utility = fplc.load(SPEC).compile("torch").utility
+    for config in (bpg.BPGConfig(batch_size=32, critic_hidden=(32, 24, 16), actor_hidden=(8, 8)),
+                   bpg.BPGConfig(batch_size=32, critic_hidden=(32,), critic_head="linear")):
+        use = utility if config.critic_head == "sigmoid" else bpg.identity_utility
+        written = batched.StackedBPG([learner(seed, use, config) for seed in range(3)])
+        through_autograd = batched.StackedBPG([learner(seed, use, config) for seed in range(3)])
+        through_autograd.autograd = True
+        gen = torch.Generator().manual_seed(5)
+        for _ in range(5):
+            batches = {i: random_batch(gen, config.batch_size) for i in range(3)}
+            got, want = written.update(batches), through_autograd.update(batches)
+            for i in range(3):
+                for name, value in want[i].items():
+                    np.testing.assert_allclose(got[i][name], value, rtol=METRIC_RTOL, atol=1e-7, err_msg=name)
+        for a, b in zip(written.learners, through_autograd.learners):
+            assert max(float((x - y).detach().abs().max()) for x, y in zip(a.parameters(), b.parameters())) <= WEIGHT_ATOL
+
+
 @pytest.mark.parametrize("text, seeds", [("0-3", [0, 1, 2, 3]), ("0,3,5", [0, 3, 5]), ("7", [7]),
                                          ("0-1, 4", [0, 1, 4])])
 def test_parse_seeds(text, seeds):
