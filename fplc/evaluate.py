@@ -158,4 +158,4 @@ def evaluate_spec(spec, fulfillments: Mapping[str, Any], signals: Mapping[str, A
 
 
 def _signals_of(node) -> list[str]:
-    return sorted({n.name for n in ir.walk(node) if isinstance(n, (ir.Signal, ir.SignalElement))})
+    return sorted(ir.signal_names(node))

@@ -235,6 +235,16 @@ def walk(node):
         stack.extend(reversed(current.children()))
 
 
+def signal_names(node) -> frozenset[str]:
+    """The signals a real expression reads (whole, or one element); empty for a constant one."""
+    names = set()
+    for current in walk(node):
+        match current:
+            case Signal(name=name) | SignalElement(name=name):
+                names.add(name)
+    return frozenset(names)
+
+
 # A dataclass that compares by value generates its own (uncached) __hash__ over the inherited one; put the
 # cached one back on every composite node.
 for _cls in (Mean, Not, Offset, Emphasis, Let, Unary, Binary, Call):

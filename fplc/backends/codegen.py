@@ -325,7 +325,7 @@ def _live(lines: list[str], tail: str) -> list[str]:
 
 
 def _is_constant(node) -> bool:
-    return not any(isinstance(n, (ir.Signal, ir.SignalElement)) for n in ir.walk(node))
+    return not ir.signal_names(node)
 
 
 def _overrides(spec) -> str:
