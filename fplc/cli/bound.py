@@ -11,12 +11,15 @@ import math
 import re
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import TYPE_CHECKING, List, Optional
 
 import typer
 
 from . import EXIT_OK, app, usage_error
 from . import params as _params
+
+if TYPE_CHECKING:
+    from ..bounds import Relation
 
 _NEED = re.compile(r"^\s*(?P<name>[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)\s*(?P<op>>=|<=|≥|≤|=)\s*(?P<value>\S+)\s*$")
 _WIDTH = 100
@@ -73,7 +76,7 @@ def bound(
     raise typer.Exit(EXIT_OK)
 
 
-def _parse_need(spec, text: str) -> list[tuple[str, str, float]]:
+def _parse_need(spec, text: str) -> list[tuple[str, Relation, float]]:
     match = _NEED.match(text)
     if not match:
         raise usage_error(f"--need expects NAME=VALUE, NAME>=VALUE or NAME<=VALUE (e.g. speed[0]=0.5), found {text!r}")
@@ -84,7 +87,9 @@ def _parse_need(spec, text: str) -> list[tuple[str, str, float]]:
         raise usage_error(f"--need {name}: {raw!r} is not a number") from None
     if not 0.0 <= value <= 1.0:  # also rejects NaN
         raise usage_error(f"--need {name}: a fulfillment lies in [0, 1], found {raw}")
-    relation = "≤" if op in ("<=", "≤") else "≥"
+    from ..bounds import Relation  # imported where used: `fplc --help` and the other commands start without it
+
+    relation = Relation.AT_MOST if op in ("<=", "≤") else Relation.AT_LEAST
     if name in spec.leaves:
         leaves = [name]
     elif name in spec.fulfillments:  # a whole vector: ask for every element
@@ -105,26 +110,28 @@ def _exact(value: float) -> str:
     return short if float(short) == value else repr(value)
 
 
-def _fmt(value: float, direction: str) -> str:
+def _fmt(value: float, side: Relation) -> str:
     from ..bounds import round_out
 
-    return f"{round_out(value, direction, 2):.2f}"
+    return f"{round_out(value, side, 2):.2f}"
 
 
-def _shown(value: float, side: str, domain=(0.0, 1.0), digits: int = 2) -> bool:
+def _shown(value: float, side: Relation, domain=(0.0, 1.0), digits: int = 2) -> bool:
     """Whether a bound says something: beyond [0, 1]; one that only repeats the definition's range (`domain`) only
     when it does at `digits` decimals (the range proof's `near ≥ 6.3e-10` is no guarantee worth a line)."""
-    from ..bounds import round_out
+    from ..bounds import Relation, round_out
 
-    if side == "≥":
-        return value > 0.0 and (value > domain[0] or round_out(value, "down", digits) > 0.0)
-    return value < 1.0 and (value < domain[1] or round_out(value, "up", digits) < 1.0)
+    if side is Relation.AT_LEAST:
+        return value > 0.0 and (value > domain[0] or round_out(value, side, digits) > 0.0)
+    return value < 1.0 and (value < domain[1] or round_out(value, side, digits) < 1.0)
 
 
 def _leaf_text(b, domain=(0.0, 1.0)) -> str:
-    low, high = _shown(b.min, "≥", domain), _shown(b.max, "≤", domain)
-    lo = _fmt(b.min, "down") + ("" if b.tight_min else "*")
-    hi = _fmt(b.max, "up") + ("" if b.tight_max else "*")
+    from ..bounds import Relation
+
+    low, high = _shown(b.min, Relation.AT_LEAST, domain), _shown(b.max, Relation.AT_MOST, domain)
+    lo = _fmt(b.min, Relation.AT_LEAST) + ("" if b.tight_min else "*")
+    hi = _fmt(b.max, Relation.AT_MOST) + ("" if b.tight_max else "*")
     if low and high:
         return f"{lo} ≤ {b.name} ≤ {hi}"
     if low:
@@ -147,6 +154,8 @@ def _wrap(items: list[str], indent: str = "  ") -> list[str]:
 
 
 def _describe(spec, result, explain: bool, domain=None) -> list[str]:
+    from ..bounds import Relation
+
     domain = domain or {}
     level = _exact(result.y)
     if not result.feasible:
@@ -162,9 +171,9 @@ def _describe(spec, result, explain: bool, domain=None) -> list[str]:
             continue
         parts = []
         if lo > 0.0:
-            parts.append(f"{name} ≥ {_fmt(lo, 'down')}")
+            parts.append(f"{name} ≥ {_fmt(lo, Relation.AT_LEAST)}")
         if hi < 1.0:
-            parts.append(f"{name} ≤ {_fmt(hi, 'up')}")
+            parts.append(f"{name} ≤ {_fmt(hi, Relation.AT_MOST)}")
         if parts:
             lines.append(f"  let {'   '.join(parts)}")
     for g in result.guarantees:
@@ -177,25 +186,25 @@ def _describe(spec, result, explain: bool, domain=None) -> list[str]:
 
 
 def _explain(spec, result, domain) -> list[str]:
-    from ..bounds import round_out
+    from ..bounds import Relation, round_out
 
     lines = ["", "witnesses (this leaf at its bound, every other leaf where it helps the utility most):"]
     for leaf in spec.leaves:
         b = result.leaves[leaf]
         dom = domain.get(leaf, (0.0, 1.0))
         for side, value, w, tight in (
-            ("≥", b.min, b.witness_min, b.tight_min),
-            ("≤", b.max, b.witness_max, b.tight_max),
+            (Relation.AT_LEAST, b.min, b.witness_min, b.tight_min),
+            (Relation.AT_MOST, b.max, b.witness_max, b.tight_max),
         ):
             if not _shown(value, side, dom, 6):
                 continue
             inputs = ", ".join(f"{k} = {v:.4f}" for k, v in w.leaves.items() if k == leaf or v != 1.0)
             rest = " (others 1)" if any(v == 1.0 for k, v in w.leaves.items() if k != leaf) else ""
             verdict = "tight: attained" if tight else "conservative: not attained"
-            if value == (dom[0] if side == "≥" else dom[1]):  # the utility adds nothing to what the range proof gave
+            if value == (dom[0] if side is Relation.AT_LEAST else dom[1]):  # the utility adds nothing to what the range proof gave
                 name = leaf.split("[")[0]
                 verdict += f"; from the definition: {name} ∈ [{_exact(dom[0])}, {_exact(dom[1])}]"
-            shown = round_out(value, "down" if side == "≥" else "up", 6)
+            shown = round_out(value, side, 6)
             lines.append(f"  {leaf} {side} {shown:.6f}: {inputs}{rest} → utility {w.utility:.6f}  ({verdict})")
     for g in result.guarantees:
         if not g.branches:

@@ -27,7 +27,10 @@ def compile_command(
     force: bool = typer.Option(False, "--force", help="Replace --output even if it is not a module fplc wrote."),
     param_items: List[str] = _params.option(),
 ) -> None:
-    """Compile a spec to a module defining utility(F), nodes(F) and fulfillments(signals).
+    """Compile a spec to a module defining utility(F), nodes(F), fulfillments(signals) and guarantees(u).
+
+    guarantees(u): for a batch of utility levels u, each fulfillment's least and greatest value
+    over the inputs whose utility is ≥ u (what `fplc bound --y u` reports; docs/bounds.md).
 
     The module imports only its target library (not fplc), so it can be copied into any project. An existing
     --output is replaced only if it is fplc's own output (its first line is the generated-module header) or
