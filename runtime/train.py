@@ -38,6 +38,7 @@ reports the env's own return and the spec's utility of the episode's average ful
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import os
@@ -492,8 +493,29 @@ class Trainer:
             **{f"eval/fulfillment/{leaf}": float(v) for leaf, v in zip(leaves, mean_r)},
         }
         self.last_eval_step = self.step
-        self._write_row("eval", self.last_eval)
+        self._write_row("eval", {**self.last_eval, **self.guarantee_values(self.last_eval["eval/utility"])})
         return self.last_eval
+
+    def guarantee_values(self, utility: float) -> dict[str, float]:
+        """What the spec guarantees every leaf at the level `utility` (the compiled spec's `guarantees(u)`): any
+        fulfillments whose utility is ≥ it give leaf i at least `guarantee/<leaf>`, and at most
+        `guarantee_max/<leaf>` for the leaves some level bounds from above (`bounded_above`). Rounded outward
+        to 6 decimals, so the logged number is as sound as the computed one."""
+        from fplc.bounds import Relation, round_out
+
+        bounds = self.fns.numpy.guarantees(np.float64(utility))
+        values = {f"guarantee/{leaf}": round_out(float(v), Relation.AT_LEAST, 6)
+                  for leaf, v in zip(self.spec.leaves, bounds["min"])}
+        values.update({f"guarantee_max/{self.spec.leaves[i]}": round_out(float(bounds["max"][i]), Relation.AT_MOST, 6)
+                       for i in self.bounded_above})
+        return values
+
+    @functools.cached_property
+    def bounded_above(self) -> tuple[int, ...]:
+        """The leaves whose guaranteed maximum drops below 1 at some utility level (a leaf used under ¬): the
+        maximum only falls as the level rises, so these are the leaves below 1 at the top level."""
+        top = self.fns.numpy.guarantees(np.float64(1.0))["max"]
+        return tuple(i for i, v in enumerate(top) if v < 1.0)
 
     # ------------------------------------------------------------------ logging
     def columns(self) -> list[str]:
@@ -506,7 +528,9 @@ class Trainer:
                 + [f"fq_pi/{name}" for name in objectives]
                 + [name for name in self.learner.extra_metrics]
                 + ["eval/return", "eval/return_std", "eval/utility"]
-                + [f"eval/fulfillment/{leaf}" for leaf in leaves])
+                + [f"eval/fulfillment/{leaf}" for leaf in leaves]
+                + [f"guarantee/{leaf}" for leaf in leaves]
+                + [f"guarantee_max/{leaves[i]}" for i in self.bounded_above])
 
     def _header(self) -> str:
         buffer = io.StringIO()
@@ -535,7 +559,11 @@ class Trainer:
             self._file = open(path, "a+b")
         self._file.seek(0, os.SEEK_END)
         self._text = io.TextIOWrapper(self._file, encoding="utf-8", newline="", write_through=True)
-        self._writer = csv.DictWriter(self._text, fieldnames=self.columns(), lineterminator="\r\n")
+        # A run keeps the columns it began with: one begun before the guarantee columns were added logs those to
+        # TensorBoard / W&B only, and its metrics.csv stays one table.
+        header = next(csv.reader([self._metrics_text.split("\r\n", 1)[0]]))
+        self._writer = csv.DictWriter(self._text, fieldnames=header, lineterminator="\r\n",
+                                      extrasaction="raise" if header == self.columns() else "ignore")
         if self.options.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 

@@ -4,6 +4,7 @@ checkpoint/resume equality, the CSV, overrides, rollout and the CLI."""
 from __future__ import annotations
 
 import csv
+import io
 import os
 import signal
 import subprocess
@@ -211,3 +212,67 @@ def test_a_trainer_driven_step_by_step_closes_cleanly(tmp_path):
     assert ran.run() == "done"
     ran.close()
     assert (Path(ran.run_dir) / "metrics.csv").read_text().count("\n") > 1
+
+
+NEGATED = """signal theta in [-pi, pi]
+signal torque in [-2, 2]
+fulfillment angle = 1 - abs(theta) / pi
+fulfillment effort = abs(torque) / 2
+utility = angle ∧^-1 ¬effort
+"""
+
+
+def test_each_evaluation_logs_the_guarantees_of_its_utility(tmp_path):
+    # Every eval row carries, per leaf, the bound the compiled spec's guarantees(u) gives at that row's utility:
+    # `guarantee/<leaf>` (least value) for every leaf, `guarantee_max/<leaf>` (greatest) only for a leaf that
+    # some level bounds from above (here `effort`, used under ¬); rounded outward to 6 decimals.
+    from fplc.bounds import round_out
+
+    spec_path = tmp_path / "negated.fpl"
+    spec_path.write_text(NEGATED)
+    trainer = new_trainer(tmp_path, steps=200, eval_every=100, spec=spec_path)
+    assert trainer.run() == "done"
+    with open(trainer.run_dir / "metrics.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        header = reader.fieldnames
+        table = list(reader)
+    new = ["guarantee/angle", "guarantee/effort", "guarantee_max/effort"]
+    assert header[-3:] == new and header[:-3] == [c for c in header if not c.startswith("guarantee")]
+    eval_rows = [r for r in table if r["phase"] == "eval"]
+    assert [r["step"] for r in eval_rows] == ["100", "200"]
+    assert all(r[c] == "" for r in table if r["phase"] == "train" for c in new)
+    u = trainer.last_eval["eval/utility"]
+    exact = trainer.spec.bound(u)  # this spec's plan is exact: guarantees(u) is spec.bound(u) to rounding
+    angle, effort = exact.leaves["angle"], exact.leaves["effort"]
+    logged = {c: float(eval_rows[-1][c]) for c in new}
+    assert logged["guarantee/angle"] == round_out(trainer.fns.numpy.guarantees(np.float64(u))["min"][0], "down", 6)
+    assert angle.min - 2e-6 <= logged["guarantee/angle"] <= angle.min + 1e-9 and logged["guarantee/effort"] == 0.0
+    assert effort.max - 1e-9 <= logged["guarantee_max/effort"] <= effort.max + 2e-6
+
+
+def test_a_run_begun_without_guarantee_columns_resumes_and_plots(tmp_path):
+    # A checkpoint written before the guarantee columns existed: its metrics.csv (and the checkpoint's copy of
+    # it) lacks them. The resumed run keeps that header, so the file stays one table that `fplc plot` reads.
+    from fplc.plotting import read_run
+
+    trainer = new_trainer(tmp_path, steps=300, eval_every=100)
+    assert trainer.run(_stop_at(trainer, 150), progress_every=0.0) == "interrupted"
+    path = trainer.run_dir / "checkpoint.pt"
+    state = torch.load(path, weights_only=True)
+    old = list(csv.reader(io.StringIO(state["metrics_text"], newline="")))
+    keep = [i for i, name in enumerate(old[0]) if not name.startswith("guarantee")]
+    assert len(keep) < len(old[0])
+    buffer = io.StringIO(newline="")
+    csv.writer(buffer, lineterminator="\r\n").writerows([[row[i] for i in keep] for row in old])
+    state["metrics_text"] = buffer.getvalue()
+    torch.save(state, path)
+    (trainer.run_dir / "metrics.csv").write_text(state["metrics_text"], newline="")
+
+    resumed = training.resume(trainer.run_dir)
+    assert resumed.run() == "done" and resumed.step == 300 and not resumed.notices
+    with open(trainer.run_dir / "metrics.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        assert reader.fieldnames == [old[0][i] for i in keep]
+        assert all(None not in row for row in reader)  # no row has more fields than the header
+    run = read_run(trainer.run_dir)
+    assert list(run.eval["step"]) == [100.0, 200.0, 300.0] and not any(c.startswith("guarantee") for c in run.eval)
