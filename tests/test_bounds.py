@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 import fplc
@@ -320,6 +320,7 @@ def test_need_inverts_the_bound_exactly(p, n, value):
 
 @FAST
 @given(specs(max_leaves=3), st.floats(0.05, 0.95), st.sampled_from(["≥", "≤"]), st.integers(0, 2**32 - 1))
+@example("fulfillment f0\nutility = ((f0) ∧^-1 ((f0)^3))^2\n", 0.0625, "≥", 0)  # a draw: y = 2.4e-7, see below
 def test_need_is_consistent_with_the_forward_analysis(text, value, relation, seed):
     spec = fplc.loads(text)
     leaf = spec.leaves[0]
@@ -342,7 +343,16 @@ def test_need_is_consistent_with_the_forward_analysis(text, value, relation, see
             assert at.feasible
             assert side(at) >= value - 1e-6 if relation == "≥" else side(at) <= value + 1e-6
         else:
-            assert at.feasible and holds(side(at))  # the forward analysis agrees: y guarantees it
+            assert at.feasible
+            if not holds(side(at)):
+                # Where the utility is flat in the leaf the two agree in utility, not in the leaf: the forward
+                # analysis stops refining once its witness is within 1e-9 of y in utility, and at y = 2.4e-7 of
+                # ((f0) ∧^-1 ((f0)^3))^2 (u ≈ 4·f0^6) that left f0 ≥ 0.0624999956 for 0.0625. Its witness, the
+                # input with the leaf at that bound, must then reach y to 1e-9 (evaluated independently).
+                b = at[leaf]
+                witness = b.witness_min if relation == "≥" else b.witness_max
+                reached = float(spec.evaluate(fulfillments=dict(witness.leaves))["utility"])
+                assert reached >= answer.y - 1e-9 and abs(side(at) - value) <= 1e-6, (side(at), reached, answer.y)
         if answer.method == "exact" and answer.y > 2e-6:
             below = spec.bound(answer.y - 1e-6)
             assert not below.feasible or not holds(side(below))  # and no smaller level does
