@@ -5,7 +5,8 @@
 Times, in CPU milliseconds of this process (`time.process_time`, robust to other jobs on a shared machine), the
 parts of `fplc.runtime.bpg.update` on a Pendulum-sized batch with the authors' defaults, by running the same steps
 as `update` one part at a time; then the whole `update` for three critic sizes (the fixed cost of the small
-operations shows as the time a tiny critic still takes); then the compiled torch utility against the same formula
+operations shows as the time a tiny critic still takes), next to the same update through autograd
+(`bpg.update_autograd`, the arithmetic before the backward passes were written out); then the compiled torch utility against the same formula
 written by hand; and the single-thread rate of the critic's largest matrix product.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import os
+import statistics
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -40,8 +42,11 @@ def agent(hidden=(400, 300)) -> bpg.Agent:
 
 
 def parts(utility, n: int = 300) -> dict[str, float]:
+    """`bpg.update`'s steps one at a time (the same calls, in its order), CPU ms each."""
     a, b, times = agent(), batch(), collections.defaultdict(float)
     config = a.config
+    critic_w, critic_b = a.critic_params[0::2], a.critic_params[1::2]
+    actor_w, actor_b = a.actor_params[0::2], a.actor_params[1::2]
     for _ in range(n):
         t = CLOCK()
 
@@ -55,16 +60,34 @@ def parts(utility, n: int = 300) -> dict[str, float]:
             next_fq = a.critic_target(b["next_obs"], a.actor_target(b["next_obs"]))
             target = (1 - config.gamma) * b["reward"] + config.gamma * (1 - b["terminated"]) * next_fq
         lap("target (actor_target + critic_target forward)")
-        fq = a.critic(b["obs"], b["action"])
+        with torch.no_grad():
+            z, inputs = bpg.mlp_forward_saved(critic_w, critic_b, torch.cat([b["obs"], b["action"]], dim=-1))
         lap("critic forward")
+        z.requires_grad_(True)
+        fq = torch.sigmoid(z)
         loss = bpg.rms_per_objective(target - fq) + config.alpha_fv * bpg.rms_per_objective(b["fv"] - fq)
-        lap("TD and FV losses")
-        bpg.step(a.critic_opt, a.critic_params, loss, config.max_grad_norm)
-        lap("critic backward + clip + Adam")
-        loss_a, _ = bpg.actor_loss(a, b, utility)
-        lap("actor loss forward (actor, critic, utility)")
-        bpg.step(a.actor_opt, a.actor_params, loss_a, config.max_grad_norm)
-        lap("actor backward + clip + Adam")
+        (grad_z,) = torch.autograd.grad(loss, z)
+        lap("TD and FV losses, forward + backward (autograd)")
+        grads = bpg.mlp_backward(critic_w, inputs, grad_z, weight_grads=True, input_grad=False)[0]
+        lap("critic backward (written out)")
+        bpg.clip_and_step(a.critic_opt, a.critic_params, grads, config.max_grad_norm)
+        lap("critic clip + Adam")
+        with torch.no_grad():
+            za, actor_inputs = bpg.mlp_forward_saved(actor_w, actor_b, b["obs"])
+            action = torch.tanh(za)
+            z, inputs = bpg.mlp_forward_saved(critic_w, critic_b, torch.cat([b["obs"], action], dim=-1))
+        lap("actor loss forward: actor, critic")
+        z.requires_grad_(True)
+        u = utility(torch.sigmoid(z))
+        (grad_z,) = torch.autograd.grad(-u.mean(), z)
+        lap("actor loss: utility forward + backward (autograd)")
+        _, grad_in = bpg.mlp_backward(critic_w, inputs, grad_z, weight_grads=False, input_grad=True)
+        with torch.no_grad():
+            grad_za = torch.ops.aten.tanh_backward(grad_in.narrow(1, 3, 1), action)
+        grads = bpg.mlp_backward(actor_w, actor_inputs, grad_za, weight_grads=True, input_grad=False)[0]
+        lap("actor backward through critic and actor (written out)")
+        bpg.clip_and_step(a.actor_opt, a.actor_params, grads, config.max_grad_norm)
+        lap("actor clip + Adam")
         bpg.soft_update(a.actor_target_params, a.actor_params, config.polyak)
         bpg.soft_update(a.critic_target_params, a.critic_params, config.polyak)
         lap("polyak targets")
@@ -86,10 +109,16 @@ def main() -> None:
     for name, ms in parts(utility).items():
         print(f"  {name:48s} {ms:6.3f}")
     b = batch()
-    print("whole update by critic size (CPU ms):")
+    print("whole update by critic size (CPU ms), written-out backward (bpg.update) and through autograd "
+          "(bpg.update_autograd), interleaved:")
     for hidden in [(400, 300), (200, 150), (40, 30)]:
-        a = agent(hidden)
-        print(f"  critic {hidden}: {per_call(lambda: bpg.update(a, b, utility), 200):6.3f}")
+        a, r = agent(hidden), agent(hidden)
+        written, through = [], []
+        for _ in range(10):
+            written.append(per_call(lambda: bpg.update(a, b, utility), 20))
+            through.append(per_call(lambda: bpg.update_autograd(r, b, utility), 20))
+        print(f"  critic {hidden}: {statistics.median(written):6.3f} written out, {statistics.median(through):6.3f} "
+              f"autograd")
     x = torch.rand(100, 2, requires_grad=True)
 
     def compiled():

@@ -30,9 +30,14 @@ Learners:
   rate / multiply-adds per update = seed-steps per second if an update were nothing but its products) and each
   learner's fraction of it; and it times one critic layer forward + backward for K = 8 written three ways
   (baddbmm on (K, in, out) weights, baddbmm on transposed (K, out, in) weights, vmap of F.linear; gradients made
-  contiguous, as the fused Adam step needs them), which is how runtime/batched.py's layout was chosen. Written to benchmarks/results/train_speed_batched.json.
+  contiguous, as the fused Adam step needs them), which is how runtime/batched.py's layout was chosen; and it times
+  the update alone on fixed batches, one seed and K seeds, next to the same updates through autograd
+  (`bpg.update_autograd`, the stack with `autograd = True`). Written to benchmarks/results/train_speed_batched.json.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/train_speed.py --batched --envs Pendulum-v1 --steps 300
+
+For BPG and the batched learners the JSON also splits each seed-step's CPU time into the update (`learner.update`;
+a batch's stacked update) and the rest of the loop (env, acting, the spec's fulfillments, replay).
 
 Writes benchmarks/results/train_speed.json and prints a table with the ratios BPG / each baseline.
 """
@@ -66,6 +71,7 @@ class BPGLearner:
         options = train.RunOptions(spec_path=str(spec_path), env_id=env_id, steps=10**9, seed=seed, out=str(out),
                                    eval_every=0, threads=1)
         self.trainer = train.start(options, fplc.load(spec_path), config)  # metrics.csv opened by start
+        self.update_cpu = timed(self.trainer.learner, "update")
 
     def warm_up(self) -> None:
         # Until updates have begun: the warm-up plus the end of the episode in progress at that point.
@@ -78,6 +84,23 @@ class BPGLearner:
 
     def close(self) -> None:
         self.trainer.close()
+
+
+def timed(owner, method: str) -> list[float]:
+    """Wrap `owner.method` (an instance attribute shadowing the class's) so that the CPU seconds spent in it add
+    up in the returned one-element list: how a run's time splits between the update and the rest of the loop."""
+    spent = [0.0]
+    inner = getattr(owner, method)
+
+    def wrapper(*args, **kwargs):
+        start = time.process_time()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            spent[0] += time.process_time() - start
+
+    setattr(owner, method, wrapper)
+    return spent
 
 
 class BatchedBPGLearner:
@@ -96,6 +119,7 @@ class BatchedBPGLearner:
         self.seeds = k
         self.batch = batched.start_batch(options, list(range(k)), fplc.load(spec_path), config)
         self.config = config
+        self.update_cpu = timed(self.batch.stack, "flush")  # the stacked update of every seed's queued batch
 
     def warm_up(self) -> None:
         while self.batch.step <= WARMUP or not all(t.last_metrics for t in self.batch.trainers):
@@ -200,11 +224,19 @@ def pendulum_stack(k: int, compile: bool = False):
 
 def update_times(ks: list[int], updates: int) -> dict[str, float]:
     """CPU ms of the update alone, no env: `bpg.update` of one seed, and the stacked update of K seeds (per
-    update, all K), interleaved in blocks of 10 updates, medians."""
+    update, all K), interleaved in blocks of 10 updates, medians. Also, side by side, the same updates through
+    autograd — `bpg.update_autograd` (one seed) and the stack with `autograd = True` (K = 8) — the arithmetic
+    both ran before their backward passes were written out."""
     stacks = {f"bpg_k{k}": pendulum_stack(k) for k in ks}
+    stacks["bpg_k8_autograd"] = pendulum_stack(8)
+    stacks["bpg_k8_autograd"][0].autograd = True
     (single,), batch = pendulum_learners(1)
-    runs = {"bpg": lambda: single.update(batch[0]), **{name: (lambda s=s, b=b: s.update(b))
-                                                     for name, (s, b) in stacks.items()}}
+    (reference,), _ = pendulum_learners(1)
+    from fplc.runtime import bpg
+
+    runs = {"bpg": lambda: single.update(batch[0]),
+            "bpg_autograd": lambda: bpg.update_autograd(reference.agent, batch[0], reference.problem.utility),
+            **{name: (lambda s=s, b=b: s.update(b)) for name, (s, b) in stacks.items()}}
     times = {name: [] for name in runs}
     for name, run in runs.items():
         for _ in range(3):
@@ -216,6 +248,11 @@ def update_times(ks: list[int], updates: int) -> dict[str, float]:
                 run()
             times[name].append((time.process_time() - start) / 10 * 1000)
     return {name: statistics.median(values) for name, values in times.items()}
+
+
+def seeds_of(name: str) -> int:
+    """bpg_k8 / bpg_k8_autograd -> 8; bpg / bpg_autograd -> 1."""
+    return int(name.removeprefix("bpg_k").split("_")[0]) if name.startswith("bpg_k") else 1
 
 
 def compile_cost(k: int, updates: int) -> dict:
@@ -377,12 +414,17 @@ def main() -> None:
                 learner.warm_up()
             cpu_rates = {name: [] for name in learner_names}
             wall_rates = {name: [] for name in learner_names}
+            update_ms = {name: [] for name in learner_names if hasattr(learners[name], "update_cpu")}
             for repeat in range(args.repeats):
                 for name, learner in learners.items():
+                    if name in update_ms:
+                        learner.update_cpu[0] = 0.0
                     wall, cpu = time.perf_counter(), time.process_time()
                     learner.run(args.steps)
                     seed_steps = args.steps * getattr(learner, "seeds", 1)  # aggregate over a batch's seeds
                     cpu_rates[name].append(seed_steps / (time.process_time() - cpu))
+                    if name in update_ms:
+                        update_ms[name].append(learner.update_cpu[0] / seed_steps * 1000)
                     wall_rates[name].append(seed_steps / (time.perf_counter() - wall))
                     print(f"{env_id:12s} {name:20s} repeat {repeat}: {cpu_rates[name][-1]:7.1f} steps per CPU-s, "
                           f"{wall_rates[name][-1]:7.1f} per wall-s", file=sys.stderr)
@@ -398,6 +440,11 @@ def main() -> None:
                 "steps_per_wall_s": {name: statistics.median(values) for name, values in wall_rates.items()},
                 "all_repeats_cpu": cpu_rates,
                 "all_repeats_wall": wall_rates,
+                # CPU ms per seed-step inside the update (BPG: `learner.update`; a batch: the stacked update) and in
+                # the rest of the loop (env, acting, spec, replay), medians over the repeats
+                "update_cpu_ms_per_seed_step": {name: statistics.median(v) for name, v in update_ms.items()},
+                "loop_cpu_ms_per_seed_step": {name: 1000 / median[name] - statistics.median(v)
+                                              for name, v in update_ms.items()},
                 "ratio_bpg_over": {name: median["bpg"] / median[name] for name in learner_names if name != "bpg"},
             }
             if macs is not None:
@@ -440,13 +487,15 @@ def main() -> None:
     for env_id, result in results.items():
         ratios = ", ".join(f"{r:.2f}× {name}" for name, r in result["ratio_bpg_over"].items())
         print(f"BPG on {env_id}: {ratios}")
+        print(f"  CPU ms per seed-step, update + rest of the loop: " + ", ".join(
+            f"{name} {ms:.2f} + {result['loop_cpu_ms_per_seed_step'][name]:.2f}"
+            for name, ms in result["update_cpu_ms_per_seed_step"].items()))
     if args.batched:
         print(f"\nmatmul {limit['matmul_macs_per_cpu_s'] / 1e9:.1f} GMAC per CPU-s (before {limit['matmul_macs_per_cpu_s_before'] / 1e9:.1f}, "
               f"after {limit['matmul_macs_per_cpu_s_after'] / 1e9:.1f}); one 400→300 layer fwd+bwd, K = 8: "
               + ", ".join(f"{name} {ms:.2f} ms" for name, ms in limit["layer_layouts_ms_k8"].items()))
         print("update alone (no env), CPU ms: " + ", ".join(
-            f"{name} {ms:.2f} ({ms / int(name.removeprefix('bpg_k') or 1) if name != 'bpg' else ms:.2f} per seed)"
-            for name, ms in limit["update_only_cpu_ms"].items()))
+            f"{name} {ms:.2f} ({ms / seeds_of(name):.2f} per seed)" for name, ms in limit["update_only_cpu_ms"].items()))
         for env_id, result in results.items():
             print(f"{env_id}: {result['macs_per_update'] / 1e6:.1f} M MAC per update, limit "
                   f"{result['limit_seed_steps_per_cpu_s']:.0f} seed-steps per CPU-s")
