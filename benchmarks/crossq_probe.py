@@ -44,10 +44,16 @@ def sb3(steps: int, learning_starts: int, seed: int) -> None:
         print(f"{k + 1}k: {np.mean(returns):.0f}", flush=True)
 
 
-def fplc(steps: int, seed: int, mse: bool, clamped: bool, out: str, extra: list[str]) -> None:
+def fplc(steps: int, seed: int, mse: bool, clamped: bool, reward_scale: float, out: str, extra: list[str]) -> None:
     import torch
 
     import fplc.runtime.fpl_crossq as crossq
+
+    if reward_scale != 1.0:
+        # rewards × this in the TD target only: with --no-fpl, 1/(1 − γ) and --set alpha_init=1/(1 − γ) make the
+        # critic learn Q itself instead of FQ = (1 − γ) Q, i.e. sb3-contrib's CrossQ on its own scale
+        target = crossq.soft_td_target
+        crossq.soft_td_target = lambda reward, *rest, **kw: target(reward * reward_scale, *rest, **kw)
 
     if mse:
         def mse_loss(fq, target, fv, alpha_fv):
@@ -87,9 +93,10 @@ if __name__ == "__main__":
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--mse", action="store_true")
     parser.add_argument("--clamped-log-std", action="store_true")
+    parser.add_argument("--reward-scale", type=float, default=1.0)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     if args.mode == "sb3":
         sb3(args.steps, args.learning_starts, args.seed)
     else:
-        fplc(args.steps, args.seed, args.mse, args.clamped_log_std, args.out or tempfile.mkdtemp(), extra)
+        fplc(args.steps, args.seed, args.mse, args.clamped_log_std, args.reward_scale, args.out or tempfile.mkdtemp(), extra)

@@ -25,18 +25,23 @@ fpl-sac's actor, temperature and (1 − γ)-scaled soft target (see `fplc.runtim
   renormalisation never starts within a 20k–60k-step budget, i.e. CrossQ is then BatchNorm throughout (exactly as
   SBX's CrossQ would be on that budget).
 
-Status (measured with benchmarks/crossq_probe.py, Pendulum-v1, seed 0, one thread): NOT yet competitive there,
-with or without FPL, and the cause is not found. Returns at 6k steps: width 512 −950; width 256 with policy_delay 2 or 1, Adam β1 0.9,
-or α_FV = 0: −920 to −1330 at 3k–4k. With `--no-fpl` and sb3-contrib's Pendulum settings (α₀ = 1, policy_delay 2,
-100 warm-up steps) −1046 at 3k, where sb3-contrib's CrossQ reaches −170 at 2k–4k (docs/benchmarks.md) and still
-−168 at 4k with this loop's 1,000 warm-up steps; fpl-sac on the same loop −150 at 4k. Ruled out on that --no-fpl
-setting, one at a time: L_FV (α_FV = 0: −1278 at 3k), the RMS loss (MSE: −1390 at 3k), BatchRenorm in the actor
-(`actor_renorm`, as both references do: −1075 at 4k; kept on, as they have it), sb3-like everything at once (MSE,
-α_FV = 0, actor renorm, 100 warm-up steps: −1380 at 4k), SB3's clamped log σ instead of the tanh bound (−1166 at
-4k); `BatchRenorm1d` matches sb3-contrib's layer to 4e-3 in train mode (biased vs unbiased variance) and to 6e-4 in
-eval mode on random inputs. Faster running statistics helped once (renorm_momentum 0.1: −460 at 3k) but not with
-FPL (−1050 at 4k), so the default stays SBX's 0.01. What the measured runs share: the entropy collapses below the
-target within the first 600 updates (−2.4 nats at step 800 against the target −1) and α rises to 1.6.
+* The critic's last layer outputs on Q's scale: FQ = head((1 − γ)·z), z = the network's output
+  (`critic_scale = "q"`, the default). This is a departure from BPG, whose network outputs FQ's logit directly
+  (`"fq"`), and it is what makes CrossQ work under FQ = (1 − γ) Q: Adam moves every weight by about the learning
+  rate whatever the loss's scale, so a last layer that outputs FQ directly moves the values 1/(1 − γ) = 100 times
+  further per step, relative to the per-step reward (1 − γ) r, than CrossQ's own Q-scale critic does; without a
+  target network to average that out, the TD target chases it. With "q" and a linear head, fpl-crossq on rewards r
+  is exactly CrossQ on Q (tests/test_learners.py, `test_crossq_critic_scale_q_is_crossq_on_q_itself`).
+
+Measured with benchmarks/crossq_probe.py (Pendulum-v1, one thread; returns of the deterministic policy):
+with "fq" fpl-crossq did not learn Pendulum, with or without FPL (--no-fpl with sb3-contrib's settings: −1046 at
+3k, where sb3-contrib's CrossQ reaches −168 at 4k on this loop's 1,000 warm-up steps). From the same weights, on the
+same batches (benchmarks/crossq_compare.py), one update left fpl-crossq's "fq" critic 25 times its values' size away
+from sb3-contrib's (4.9e-2 against values of 0.002); on Q's scale the two agreed to 1 % (0.3 % after 25 updates,
+the rest BatchRenorm's biased variance and rounding). The same
+--no-fpl run with rewards × 1/(1 − γ) and α₀ × 1/(1 − γ) (`--reward-scale 100`) reached −147 at 4k. With "q",
+FPL on specs/pendulum.fpl, default settings: seed 0 −496 / −741 / −195 at 4k / 5k / 6k, seed 1 −747 / −134 / −138.
+The benchmark's numbers are in docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -78,12 +83,15 @@ class Config(LoopConfig):
     renorm_relax: int = 0  # steps over which r_max, d_max relax linearly to 3, 5; 0 = at once (SBX)
     max_grad_norm: float = 0.0  # gradient-norm clip for actor and critics; 0 = off (paper)
     actor_renorm: bool = True  # BatchRenorm in the actor too (SBX and sb3-contrib do; False: fpl-sac's plain actor)
+    critic_scale: str = "q"  # "q": the last layer outputs on Q's scale, FQ = head((1 − γ)·z) (see docstring); "fq": head(z)
 
     def validate(self) -> None:
         super().validate()
         validate_sac_fields(self)
         if not 0.0 <= self.adam_beta1 < 1.0:
             raise ValueError(f"adam_beta1 must lie in [0, 1), got {self.adam_beta1}")
+        if self.critic_scale not in ("q", "fq"):
+            raise ValueError(f"critic_scale must be 'q' or 'fq', got {self.critic_scale!r}")
         if not 0.0 < self.renorm_momentum <= 1.0:
             raise ValueError(f"renorm_momentum must lie in (0, 1], got {self.renorm_momentum}")
         for name in ("renorm_warmup", "renorm_relax"):
@@ -145,9 +153,10 @@ class RenormCritic(nn.Module):
         layers.append(nn.Linear(sizes[-1], n_objectives))
         self.net = nn.Sequential(*layers)
         self.head = head
+        self.scale = (1.0 - config.gamma) if config.critic_scale == "q" else 1.0
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        out = self.net(torch.cat([obs, action], dim=-1))
+        out = self.net(torch.cat([obs, action], dim=-1)) * self.scale
         return torch.sigmoid(out) if self.head == "sigmoid" else out
 
 

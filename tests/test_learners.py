@@ -371,3 +371,35 @@ def test_crossq_actor_renorm_statistics_move_only_in_the_actor_step():
     assert int(first.steps) == 1
     learner.update(make_batch(seed=2))  # update 2: the actor again
     assert int(first.steps) == 2 and not learner.actor.training
+
+
+def test_crossq_critic_scale_q_is_crossq_on_q_itself():
+    """critic_scale "q" (the default) lets the critic's last layer output Q = FQ / (1 − γ): with a linear head,
+    fpl-crossq on rewards r is, step for step, the same learner as one whose critic outputs its value directly
+    (critic_scale "fq") on rewards r / (1 − γ) with α / (1 − γ) — i.e. CrossQ on Q's own scale, the scale its
+    learning rates are tuned for (Adam's step does not shrink with the loss, so an FQ-scale output moves 1/(1 − γ)
+    times further per step relative to its values). Equal up to float32 rounding and Adam's ε (1e-8, against
+    gradients 1 − γ times smaller in the first learner): the critics to 1e-4 relative; the actions, which the
+    actor's batch statistics amplify most, to 1e-4 absolute (6.6e-5 measured; 3.8e-5 with ε = 1e-14)."""
+    gamma = 0.9
+    a = build("fpl-crossq", no_fpl=True, gamma=gamma, alpha_init=0.1, critic_scale="q")
+    b = build("fpl-crossq", no_fpl=True, gamma=gamma, alpha_init=0.1 / (1 - gamma), critic_scale="fq")
+    batch = make_batch(n=1)
+    scaled = {**batch, "reward": batch["reward"] / (1 - gamma), "fv": batch["fv"] / (1 - gamma)}
+    obs, action = batch["obs"], batch["action"]
+    with torch.no_grad():
+        torch.testing.assert_close(a.critic(obs, action), (1 - gamma) * b.critic(obs, action))
+    for _ in range(12):
+        a.update(batch)
+        b.update(scaled)
+    with torch.no_grad():
+        q_a, q_b = a.critic(obs, action) / (1 - gamma), b.critic(obs, action)
+        assert (q_b - b.critic.q1.net[-1].bias).abs().max() > 1e-3  # the critics did move
+        torch.testing.assert_close(q_a, q_b, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(a.actor.deterministic(obs), b.actor.deterministic(obs), rtol=0, atol=1e-4)
+    torch.testing.assert_close(a.temperature.alpha, (1 - gamma) * b.temperature.alpha, rtol=1e-5, atol=0)
+
+
+def test_crossq_critic_scale_is_validated():
+    with pytest.raises(ValueError, match="critic_scale"):
+        small_config("fpl-crossq", critic_scale="Q").validate()
