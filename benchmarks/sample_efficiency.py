@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -266,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stop-at-threshold", action="store_true",
                         help="end each run at its first evaluation reaching the env's strictest threshold "
                              "(steps to threshold are still measured; learning curves stop there)")
-    parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    parser.add_argument("--dry-run", action="store_true", help="write the sweep file, print the plan and exit")
     parser.add_argument("--out", default=str(SWEEPS_DIR), help="where the sweep's folder <name>/ goes "
                         "(default: sweeps/)")
     parser.add_argument("--name", default=SWEEP_NAME, help=f"the sweep's name (default {SWEEP_NAME})")
@@ -318,10 +319,17 @@ def main(argv: list[str] | None = None) -> int:
     # One torch thread per trial, fixed before any worker imports torch: two default-threaded runs on 2 cores are
     # about 12x slower.
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    process = subprocess.Popen(command, env=env)
+    # A SIGTERM (kill, a batch system's end of job) is passed on: fplc sweep stops its trials as for Ctrl-C.
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: process.terminate())
     try:
-        return subprocess.run(command, env=env).returncode
-    except KeyboardInterrupt:  # fplc sweep got it too (same process group) and checkpointed its trials
-        return 130
+        while True:
+            try:
+                return process.wait()
+            except KeyboardInterrupt:  # fplc sweep got the same Ctrl-C (one process group): wait while it stops
+                continue
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

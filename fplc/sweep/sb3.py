@@ -8,7 +8,8 @@ Besides the algorithm's own arguments (`learning_rate`, `batch_size`, `policy_kw
     eval_episodes  deterministic episodes per evaluation (default 10)
     learning_rate = ["lin", lr0, n]   the RL Zoo's `lin_<lr0>` over ITS training length n: lr0 * (1 - t/n)
 
-Evaluation, every `eval_every` steps and at the end, `eval_episodes` deterministic episodes with the seeds
+Evaluation, every `eval_every` steps and at the end (before that step's gradient update, as the legacy benchmark
+harness did), `eval_episodes` deterministic episodes with the seeds
 1_000_000 + 1000 * seed + i scored by the env's own return: with the sweep's `evaluator = "trainer"` (the
 default) one episode after another on a separate `gymnasium.make(env)` (`evaluate` below), with
 `evaluator = "gymnasium"` the benchmark's batched evaluator (`fplc.sweep.evaluation.evaluate`). The run directory
@@ -362,8 +363,9 @@ def train(trial: Trial, trial_dir: Path, on_eval: Callable[..., bool], state: di
         checkpoint_every = trial.checkpoint_every
 
         class Hook(BaseCallback):
-            """Evaluates at exact step counts (in `_on_step`, before the step's transition is stored and trained
-            on, as the benchmark harness did) and checkpoints between steps at episode ends."""
+            """Evaluates at exact step counts and at the budget's end (in `_on_step`, before the step's transition
+            is stored and trained on, as the legacy benchmark harness did) and checkpoints between steps at
+            episode ends."""
 
             def _on_training_start(self) -> None:
                 self.halted = False
@@ -374,7 +376,7 @@ def train(trial: Trial, trial_dir: Path, on_eval: Callable[..., bool], state: di
             def _on_step(self) -> bool:
                 n = self.num_timesteps
                 self.episode_ended = bool(self.locals["dones"][0])
-                if every and n % every == 0 and n < trial.steps:
+                if (every and n % every == 0) or n == trial.steps:
                     self.due = True  # a checkpoint at every evaluation, as the fplc trainer's
                     if not record_eval(n):
                         self.halted = True
@@ -408,8 +410,8 @@ def train(trial: Trial, trial_dir: Path, on_eval: Callable[..., bool], state: di
             last = read_checkpoint(run_dir)
             state["step"] = last["step"] if last is not None else 0  # where --resume continues
             return "interrupted", run_dir
-        if state.get("stopped_at") is None:
-            record_eval(trial.steps)
+        if state.get("stopped_at") is None and (state.get("last_eval") or {}).get("step") != trial.steps:
+            record_eval(trial.steps)  # resumed from a checkpoint at the budget's end, made before this record
     model.save(str(run_dir / "model.zip"))
     model.get_env().close()
     state["step"] = trial.steps

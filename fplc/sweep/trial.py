@@ -128,6 +128,7 @@ def run(trial: Trial, trial_dir: str | Path, resume: bool = False,
         if values.get("eval/utility") is not None:
             row["utility"] = round(float(values["eval/utility"]), 5)
         record.add(row, seconds)
+        write_state(trial_dir, state)
         if report is not None:
             report({"trial": trial.name, "step": step, "total": trial.steps, "node_id": node_id,
                     "return": values.get("eval/return"), "utility": values.get("eval/utility")})
@@ -242,7 +243,7 @@ def _train_fplc(trial: Trial, trial_dir: Path, resume: bool, on_eval, state: dic
         if trial.evaluator == "gymnasium":
             started = time.perf_counter()
             components: dict = {}
-            returns = evaluation.evaluate(torch_policy(t.learner.policy()), trial.env,
+            returns = evaluation.evaluate(torch_policy(t.learner.policy()), t.options.env_id,
                                           evaluation.eval_seeds(trial.seed, episodes), components)
             seconds = time.perf_counter() - started
             row = evaluation.row(t.last_eval_step, returns, components)

@@ -63,6 +63,17 @@ def check(sweep: Sweep) -> list[Problem]:
         except Exception as error:  # gymnasium's own errors (unknown id, missing dependency)
             problems.append(Problem(f"{sweep.path}: env {t.env!r} cannot be made: {type(error).__name__}: {error}"))
             envs[t.env] = None
+    gym_ids: set[str] = set()
+    for t in sweep.trials:  # the gymnasium evaluator makes `gymnasium.make(env)` itself, without fplc's adapters
+        if t.evaluator == "gymnasium" and envs.get(t.env) is not None and t.env not in gym_ids:
+            gym_ids.add(t.env)
+            import gymnasium as gym
+
+            try:
+                gym.spec(envs[t.env][0])
+            except gym.error.Error as error:
+                problems.append(Problem(f"{sweep.path}: env {t.env!r}: evaluator = \"gymnasium\" needs a "
+                                        f"Gymnasium id ({error}); use evaluator = \"trainer\""))
     checked: set = set()
     for t in sweep.trials:
         spec = specs.get((t.spec, tuple(sorted(t.params.items()))))
