@@ -72,3 +72,36 @@ def test_the_pendulum_part_checks_and_a_zoo_schedule_builds():
         assert model.lr_schedule(0.0) == pytest.approx(7.3e-4 * (1 - 60_000 / 500_000))
     finally:
         env.close()
+
+
+def test_every_benchmark_trial_uses_the_benchmarks_evaluator():
+    trials = read(SWEEP).trials
+    assert {t.evaluator for t in trials} == {"gymnasium"} and all(t.eval_every == 1000 for t in trials)
+    assert all(t.hyperparameters["eval_episodes"] == 10 for t in trials)
+
+
+@pytest.mark.slow
+def test_a_benchmark_trial_reproduces_the_legacy_harness_run(tmp_path):
+    """The sweep's protocol is the legacy harness's: SAC on Pendulum, seed 0, evaluated at step 1000 by the
+    gymnasium evaluator, gives the committed legacy run JSON's ten episode returns exactly (same libraries)."""
+    pytest.importorskip("stable_baselines3")
+    import importlib.metadata as md
+    import json
+
+    from fplc.sweep import trial as trial_mod
+    from fplc.sweep.evaluation import RESULT_FILE
+
+    legacy_path = ROOT / "benchmarks" / "results" / "runs" / "Pendulum-v1__sac__s0.json"
+    if not legacy_path.is_file():
+        pytest.skip("no legacy run in this checkout")
+    legacy = json.loads(legacy_path.read_text())
+    versions = {name: md.version(name) for name in ("torch", "gymnasium", "stable-baselines3")}
+    if any(legacy["versions"].get(name) != v for name, v in versions.items()):
+        pytest.skip(f"the legacy run was made with other libraries ({legacy['versions']})")
+    [trial] = [t for t in read(SWEEP).trials if t.name == "Pendulum-v1__sac__s0"]
+    short = type(trial)(**{**trial.to_dict(), "steps": 1000, "stop_at_threshold": False})
+    state = trial_mod.run(short, tmp_path / trial.name)
+    assert state["status"] == "done", Path(state["log"]).read_text()
+    [row] = json.loads((tmp_path / trial.name / RESULT_FILE).read_text())["evals"]
+    assert row["step"] == legacy["evals"][0]["step"] == 1000
+    assert row["returns"] == legacy["evals"][0]["returns"] and row["mean"] == legacy["evals"][0]["mean"]
