@@ -1,6 +1,6 @@
-"""A baseline (SB3) trial resumes from its last checkpoint, not from step 0, and continues exactly as the
-uninterrupted run: SAC on Pendulum, 400 steps, an evaluation every 100, killed at its evaluation at step 300
-(after the checkpoint at the episode end of step 200), resumed."""
+"""A baseline (SB3 / sb3-contrib) trial resumes from its last checkpoint, not from step 0, and continues exactly as
+the uninterrupted run: each baseline on Pendulum (small networks, to keep it fast), 400 steps, an evaluation every
+100, killed at its evaluation at step 300 (after the checkpoint at the episode end of step 200), resumed."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SWEEP = """name = "resume"
 spec = "{spec}"
 env = "Pendulum-v1"
-learner = "sb3:sac"
+learner = "sb3:{algo}"
 seeds = [0]
 steps = 400
 eval_every = 100
@@ -26,16 +26,19 @@ checkpoint_every = 100
 evaluator = "{evaluator}"
 
 [hyperparameters]
-learning_starts = 50
+learning_starts = 100
 buffer_size = 1000
-batch_size = 64
+batch_size = 32
 eval_episodes = 2
-"""
+policy_kwargs = {{ net_arch = [32, 32] }}
+{extra}"""
 
 
-def _trial(tmp_path: Path, evaluator: str = "gymnasium"):
+def _trial(tmp_path: Path, evaluator: str = "gymnasium", algo: str = "sac"):
     path = tmp_path / "resume.toml"
-    path.write_text(SWEEP.format(spec=ROOT / "specs" / "pendulum.fpl", evaluator=evaluator), encoding="utf-8")
+    extra = "noise_std = 0.1\n" if algo in ("td3", "ddpg") else ""  # the deterministic ones explore by noise
+    path.write_text(SWEEP.format(spec=ROOT / "specs" / "pendulum.fpl", evaluator=evaluator, algo=algo, extra=extra),
+                    encoding="utf-8")
     return read(path).trials[0]
 
 
@@ -44,8 +47,9 @@ def _evals(folder: Path) -> list[tuple[int, float]]:
 
 
 @pytest.mark.slow
-def test_an_interrupted_baseline_resumes_from_its_checkpoint_exactly(tmp_path):
-    trial = _trial(tmp_path)
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg", "tqc", "crossq"])
+def test_an_interrupted_baseline_resumes_from_its_checkpoint_exactly(tmp_path, algo):
+    trial = _trial(tmp_path, algo=algo)
     whole = trial_mod.run(trial, tmp_path / "whole")
     assert whole["status"] == "done", Path(whole["log"]).read_text()
 
