@@ -172,6 +172,8 @@ def run(
             details = [t.learner + (" --no-fpl" if t.no_fpl else ""), t.env, f"seed {t.seed}", f"{t.steps} steps"]
             details += [f"params {grid_summary(t.params)}"] if t.params else []
             details += [f"hyperparameters {grid_summary(t.hyperparameters)}"] if t.hyperparameters else []
+            details += [f"evaluator {t.evaluator}"] if t.evaluator != "trainer" else []
+            details += [f"stops at return {t.threshold:g}"] if t.stop_at_threshold else []
             out.print(f"{p.action:6} {t.name}  ({'; '.join(details)})")
         raise typer.Exit(EXIT_OK)
     if not any(p.action != "done" for p in planned):

@@ -8,11 +8,11 @@ Besides the algorithm's own arguments (`learning_rate`, `batch_size`, `policy_kw
     eval_episodes  deterministic episodes per evaluation (default 10)
     learning_rate = ["lin", lr0, n]   the RL Zoo's `lin_<lr0>` over ITS training length n: lr0 * (1 - t/n)
 
-Evaluation, every `eval_every` steps and at the end (before that step's gradient update, as the legacy benchmark
-harness did), `eval_episodes` deterministic episodes with the seeds
-1_000_000 + 1000 * seed + i scored by the env's own return: with the sweep's `evaluator = "trainer"` (the
-default) one episode after another on a separate `gymnasium.make(env)` (`evaluate` below), with
-`evaluator = "gymnasium"` the benchmark's batched evaluator (`fplc.sweep.evaluation.evaluate`). The run directory
+Evaluation, every `eval_every` steps and at the end (before that step's gradient update, as the legacy
+benchmark harness did), `eval_episodes` deterministic episodes with the seeds 1_000_000 + 1000 * seed + i scored
+by the env's own return: with the sweep's `evaluator = "trainer"` (the default) one episode after another on a
+separate `gymnasium.make(env)` (`evaluate` below), with `evaluator = "gymnasium"` the benchmark's batched
+evaluator (`fplc.sweep.evaluation.evaluate`). The run directory
 (`<trial>/sb3-<algo>-<env>-<seed>/`) holds config.json and a metrics.csv of `eval` rows in the trainer's column
 names (step, time_s, eval/return, eval/return_std), so `fplc sweep report` and `fplc plot` read it like any run,
 and model.zip at the end (SB3's own format, for SB3 users; never read back here).
@@ -30,8 +30,8 @@ end after each evaluation, each `checkpoint_every` steps and each minute: at an 
 its random generator before the reset that began the next episode, so any Gymnasium env is restored exactly
 (the reset is replayed, and its observation checked against the saved one). A trial stopped in the middle of an
 episode (Ctrl-C, a kill) resumes from its last checkpoint; training after it is done again. Resumed, a trial
-continues exactly as an uninterrupted run would (tests/test_sweep_baseline_resume.py: the same evaluations, to
-the last bit, on one machine).
+continues exactly as an uninterrupted run would (tests/test_sweep_baseline_resume.py, for each of the five
+algorithms: the same evaluations, to the last bit, on one machine).
 """
 
 from __future__ import annotations
