@@ -495,7 +495,8 @@ def main() -> None:
               f"after {limit['matmul_macs_per_cpu_s_after'] / 1e9:.1f}); one 400→300 layer fwd+bwd, K = 8: "
               + ", ".join(f"{name} {ms:.2f} ms" for name, ms in limit["layer_layouts_ms_k8"].items()))
         print("update alone (no env), CPU ms: " + ", ".join(
-            f"{name} {ms:.2f} ({ms / seeds_of(name):.2f} per seed)" for name, ms in limit["update_only_cpu_ms"].items()))
+            f"{name} {ms:.2f} ({ms / seeds_of(name):.2f} per seed)"
+            for name, ms in limit["update_only_cpu_ms"].items()))
         for env_id, result in results.items():
             print(f"{env_id}: {result['macs_per_update'] / 1e6:.1f} M MAC per update, limit "
                   f"{result['limit_seed_steps_per_cpu_s']:.0f} seed-steps per CPU-s")

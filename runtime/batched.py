@@ -93,13 +93,14 @@ def stacked_mlp(params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def stacked_forward_saved(params: list[torch.Tensor], x: torch.Tensor, outs: list[torch.Tensor]) -> list[torch.Tensor]:
+def stacked_forward_saved(params: list[torch.Tensor], x: torch.Tensor,
+                          outs: list[torch.Tensor]) -> list[torch.Tensor]:
     """`stacked_mlp` (call it under no_grad) into the preallocated `outs` (K, B, width) of every layer, hidden
     ReLUs in place; `outs[-1]` is the head's input. Kept for `stacked_backward`.
 
-    Preallocated because fresh (K, B, 400) tensors on every update were fresh pages from the OS (glibc hands
-    blocks this large back at once): ≈ 2000 page faults per K = 8 update, and the products that first wrote
-    into them ran at half their rate."""
+    Preallocated because fresh (K, B, 400) tensors on every update were fresh pages from the OS (glibc returns
+    blocks this large to it when they are freed): measured ≈ 2200 page faults and ≈ 3 ms of kernel time per
+    K = 8 update, none with the buffers."""
     layers = len(params) // 2
     for i in range(layers):
         torch.baddbmm(params[2 * i + 1].unsqueeze(1), x, params[2 * i], out=outs[i])
@@ -353,8 +354,8 @@ class StackedBPG:
         """Torch's fused Adam for each active seed: its slices of the stacked weights, moments and gradients, with
         its own step counts. When every seed takes this step at the same count (the usual case) Adam runs over
         the stacked tensors whole — the same elementwise arithmetic with the same count, in 2·P tensors instead
-        of 2·K·P: with one thread the fused kernel's per-tensor overhead (reading the count, `_foreach_add_`'s
-        per-tensor fallback on CPU) was 13 % of a K = 8 update."""
+        of 2·K·P: on CPU the fused kernel reads each tensor's count and `_foreach_add_` falls back to one `add_`
+        per count, which with K·P slices were ≈ 100 small operations per step."""
         exp_avgs, exp_avg_sqs, counts = self.moments[opt_name]
         first = counts[active[0]][0]
         if len(active) == self.k and all(c == first for seed in counts for c in seed):
@@ -398,7 +399,8 @@ class StackedBPG:
             seed_steps = counts[index]
             state[opt_name] = {
                 "state": {} if seed_steps[0] == 0 else {
-                    i: {"step": torch.tensor(seed_steps[i]), "exp_avg": _stacked_layout(exp_avgs[i][index]).contiguous(),
+                    i: {"step": torch.tensor(seed_steps[i]),
+                        "exp_avg": _stacked_layout(exp_avgs[i][index]).contiguous(),
                         "exp_avg_sq": _stacked_layout(exp_avg_sqs[i][index]).contiguous()}
                     for i in range(len(seed_steps))},
                 "param_groups": state[opt_name]["param_groups"]}

@@ -118,7 +118,8 @@ def test_written_out_passes_agree_with_the_stack_through_autograd():
                 for name, value in want[i].items():
                     np.testing.assert_allclose(got[i][name], value, rtol=METRIC_RTOL, atol=1e-7, err_msg=name)
         for a, b in zip(written.learners, through_autograd.learners):
-            assert max(float((x - y).detach().abs().max()) for x, y in zip(a.parameters(), b.parameters())) <= WEIGHT_ATOL
+            pairs = zip(a.parameters(), b.parameters())
+            assert max(float((x - y).detach().abs().max()) for x, y in pairs) <= WEIGHT_ATOL
 
 
 @pytest.mark.parametrize("text, seeds", [("0-3", [0, 1, 2, 3]), ("0,3,5", [0, 3, 5]), ("7", [7]),
