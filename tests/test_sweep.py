@@ -285,6 +285,21 @@ def test_an_unreachable_address_is_an_error_before_any_trial(tmp_path):
                                "--out", str(tmp_path / "out")]).exit_code == 1
 
 
+def test_a_second_driver_on_the_same_folder_is_refused(tmp_path):
+    """The legacy harness skipped runs a live process was writing; a sweep's folder has one driver at a time."""
+    path = small(tmp_path)
+    held = driver.FolderLock(tmp_path / "out" / "small")
+    try:
+        with pytest.raises(SweepError, match=r"is being run by fplc sweep, pid \d+"):
+            driver.FolderLock(tmp_path / "out" / "small")
+        result = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "out")])
+        assert result.exit_code == 1 and "is being run by" in result.output, result.output
+        assert not any((tmp_path / "out").glob("*/*/trial.json"))
+    finally:
+        held.release()
+    driver.FolderLock(tmp_path / "out" / "small").release()  # released: the next driver gets it
+
+
 def test_a_local_sweep_runs_then_resumes_to_nothing_and_reports(tmp_path):
     pytest.importorskip("ray")
     fplc_bin = Path(sys.executable).with_name("fplc")

@@ -180,8 +180,15 @@ def run(
         out.print(f"{summary}: nothing to run; report with `fplc sweep report {out_dir / sweep.name}`")
         raise typer.Exit(EXIT_OK)
     try:
+        lock = driver.FolderLock(Path(out_dir).resolve() / sweep.name)
+    except SweepError as error:
+        raise _fail(str(error)) from None
+    except OSError as error:
+        raise _fail(f"cannot write the sweep's folder {out_dir / sweep.name}: {error.strerror or error}") from None
+    try:
         where = driver.connect(address)
     except SweepError as error:
+        lock.release()
         raise _fail(str(error)) from None
     err.print(f"{summary}; on {where}")
     previous = signal.signal(signal.SIGTERM, _interrupt)  # kill, or a batch system's end of job: as Ctrl-C
@@ -198,6 +205,7 @@ def run(
     finally:
         signal.signal(signal.SIGTERM, previous)
         driver.disconnect()
+        lock.release()
     failed = [s for s in states if s.get("status") != "done"]
     out.print(f"{out_dir / sweep.name}: {len(states) - len(failed)} of {len(planned)} trials done"
               + (f", {len(failed)} failed" if failed else "")

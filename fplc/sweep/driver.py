@@ -65,6 +65,40 @@ def plan(sweep: Sweep, out: str | Path, resume: bool) -> list[Planned]:
     return planned
 
 
+LOCK_FILE = "driver.lock"
+
+
+class FolderLock:
+    """An exclusive `flock` on `<out>/<name>/driver.lock` while a driver runs the sweep: a second driver on the
+    same folder (the same command run twice) is refused instead of running every trial twice. The kernel
+    releases it however the process ends, so a killed driver leaves no stale lock; the file names the holder."""
+
+    def __init__(self, root: Path):
+        import fcntl
+        import os
+
+        root.mkdir(parents=True, exist_ok=True)
+        self.path = root / LOCK_FILE
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(self.fd, 200).decode("utf-8", "replace").strip() or "another process"
+            os.close(self.fd)
+            self.fd = None
+            raise SweepError(f"{root} is being run by {holder} (it holds {self.path}); wait for it or stop it "
+                             f"(Ctrl-C) first") from None
+        os.ftruncate(self.fd, 0)
+        os.write(self.fd, f"fplc sweep, pid {os.getpid()} on {socket.gethostname()}\n".encode())
+
+    def release(self) -> None:
+        import os
+
+        if self.fd is not None:
+            os.close(self.fd)  # closing the descriptor releases the flock
+            self.fd = None
+
+
 def write_sweep_file(sweep: Sweep, out: str | Path) -> Path:
     """`<out>/<name>/sweep.json`: the expanded trial list, which `fplc sweep report` reads."""
     from ..files import atomic_write
