@@ -1,6 +1,7 @@
-"""The benchmark's bookkeeping: steps to threshold, aggregation with failures, and the sweep's resume rules.
+"""The benchmark's bookkeeping: steps to threshold, aggregation with failures, reading the legacy run JSONs
+together with the sweep trials' result.json, and the harness's command line (now a sweep).
 
-Synthetic curves only; nothing here trains or imports torch."""
+Synthetic curves only; nothing here trains (the command-line tests run `fplc sweep --dry-run`)."""
 
 from __future__ import annotations
 
@@ -240,12 +241,6 @@ def test_interrupted_runs_count_with_their_crossing_or_as_failures():
 
 
 def test_mark_interrupted_changes_only_runs_whose_process_is_gone(tmp_path):
-    import json
-    import os
-    import socket
-    import subprocess
-    import sys
-
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()
     for name, pid, status in (("a", gone.pid, "running"), ("b", os.getpid(), "running"), ("c", gone.pid, "done")):
