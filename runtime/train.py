@@ -41,6 +41,7 @@ import csv
 import functools
 import io
 import json
+import math
 import os
 import re
 import signal
@@ -503,10 +504,13 @@ class Trainer:
         to 6 decimals, so the logged number is as sound as the computed one."""
         from fplc.bounds import Relation, round_out
 
+        def outward(value, relation: Relation) -> float:
+            value = float(value)  # a NaN utility (an env that returned NaN signals) gives NaN bounds, logged as such
+            return round_out(value, relation, 6) if math.isfinite(value) else value
+
         bounds = self.fns.numpy.guarantees(np.float64(utility))
-        values = {f"guarantee/{leaf}": round_out(float(v), Relation.AT_LEAST, 6)
-                  for leaf, v in zip(self.spec.leaves, bounds["min"])}
-        values.update({f"guarantee_max/{self.spec.leaves[i]}": round_out(float(bounds["max"][i]), Relation.AT_MOST, 6)
+        values = {f"guarantee/{leaf}": outward(v, Relation.AT_LEAST) for leaf, v in zip(self.spec.leaves, bounds["min"])}
+        values.update({f"guarantee_max/{self.spec.leaves[i]}": outward(bounds["max"][i], Relation.AT_MOST)
                        for i in self.bounded_above})
         return values
 
