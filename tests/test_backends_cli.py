@@ -125,3 +125,11 @@ def test_spec_text_cannot_break_out_of_the_module(tmp_path):
     namespace: dict = {}
     exec(compile(result.stdout, "odd.py", "exec"), namespace)
     assert float(namespace["utility"]([0.25])) == 0.25
+
+
+def test_compile_help_names_every_function_of_the_module():
+    result = fplc_cli("compile", "--help")
+    assert result.returncode == 0
+    text = " ".join(result.stdout.split())  # rich wraps the help to the terminal's width
+    for name in ("utility(F)", "nodes(F)", "fulfillments(signals)", "guarantees(u)"):
+        assert name in text
