@@ -316,8 +316,10 @@ def train(trial: Trial, trial_dir: Path, on_eval: Callable[..., bool], state: di
         "algo": trial.learner, "config": trial.hyperparameters}, indent=2))
     wrapper = _RngAtReset.wrap(gym.make(trial.env))
     model = make_model(trial, wrapper)
-    wrapper = model.get_env().envs[0].env  # SB3's Monitor around our wrapper
+    wrapper = model.get_env().envs[0]  # SB3's Monitor around our wrapper
     while not hasattr(wrapper, "rng_before_reset"):
+        if not hasattr(wrapper, "env"):
+            raise RuntimeError(f"{trial.learner}: SB3 did not keep the training env's wrappers; cannot checkpoint")
         wrapper = wrapper.env
     checkpoint = read_checkpoint(run_dir) if resume else None
     metrics = run_dir / "metrics.csv"
