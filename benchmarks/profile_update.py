@@ -6,8 +6,9 @@ Times, in CPU milliseconds of this process (`time.process_time`, robust to other
 parts of `fplc.runtime.bpg.update` on a Pendulum-sized batch with the authors' defaults, by running the same steps
 as `update` one part at a time; then the whole `update` for three critic sizes (the fixed cost of the small
 operations shows as the time a tiny critic still takes), next to the same update through autograd
-(`bpg.update_autograd`, the arithmetic before the backward passes were written out); then the compiled torch utility against the same formula
-written by hand; and the single-thread rate of the critic's largest matrix product.
+(`bpg.update_autograd`, the arithmetic before the backward passes were written out); then the compiled torch
+utility against the same formula written by hand; the single-thread rate of the critic's largest matrix product;
+and what one env step of the training loop costs besides the update (acting, env, spec, replay).
 """
 
 from __future__ import annotations
@@ -102,6 +103,33 @@ def per_call(fn, n: int) -> float:
     return (CLOCK() - start) / n * 1e3
 
 
+def loop_parts(n: int = 2000) -> dict[str, float]:
+    """CPU µs of what `Trainer.collect` does besides the update, one call each, on a Pendulum trainer after its
+    warm-up (no run directory): what batching the K seeds' loops could share at most."""
+    from fplc.runtime import train
+
+    spec_path = os.path.join(ROOT, "specs", "pendulum.fpl")
+    config, _ = train.load_config(spec_path, "Pendulum-v1")
+    trainer = train.start(train.RunOptions(spec_path=spec_path, env_id="Pendulum-v1", steps=10**6, eval_every=0),
+                          fplc.load(spec_path), config, write=False)
+    try:
+        while trainer.step <= config.learning_starts:
+            trainer.collect()
+        obs, action = trainer.obs, np.zeros(trainer.env.act_dim)
+        result = trainer.env.step(trainer.env_action(action))
+        reward = trainer.fns.fulfillments(result.signals)
+        work = {
+            "acting with parameter noise (learner.explore)": lambda: trainer.learner.explore(obs),
+            "env step (adapter, signals)": lambda: trainer.env.step(trainer.env_action(action)),
+            "the spec's fulfillments (numpy)": lambda: trainer.fns.fulfillments(result.signals),
+            "replay add": lambda: trainer.buffer.add(obs, action, reward, result.obs, False),
+            "replay sample + to_torch": lambda: bpg.to_torch(trainer.buffer.sample(config.batch_size, trainer.rng)),
+        }
+        return {name: per_call(fn, n) * 1e3 for name, fn in work.items()}
+    finally:
+        trainer.close()
+
+
 def main() -> None:
     torch.set_num_threads(1)
     utility = fplc.load(os.path.join(ROOT, "specs", "pendulum.fpl")).compile("torch").utility
@@ -133,6 +161,9 @@ def main() -> None:
     h, w = torch.randn(100, 400), torch.randn(300, 400)
     ms = per_call(lambda: torch.nn.functional.linear(h, w), 500)
     print(f"100×400 @ 400×300 product: {ms:.3f} CPU ms = {100 * 400 * 300 / ms / 1e6:.0f} GMAC/s")
+    print("the loop besides the update, per env step (CPU µs):")
+    for name, us in loop_parts().items():
+        print(f"  {name:48s} {us:6.1f}")
 
 
 if __name__ == "__main__":
