@@ -8,7 +8,8 @@ as `update` one part at a time; then the whole `update` for three critic sizes (
 operations shows as the time a tiny critic still takes), next to the same update through autograd
 (`bpg.update_autograd`, the arithmetic before the backward passes were written out); then the compiled torch
 utility against the same formula written by hand; the single-thread rate of the critic's largest matrix product;
-and what one env step of the training loop costs besides the update (acting, env, spec, replay).
+the losses' forward against their forward + backward and `Adam.step()` against `bpg.adam_step`; and what one env
+step of the training loop costs besides the update (acting, env, spec, replay).
 """
 
 from __future__ import annotations
@@ -103,6 +104,41 @@ def per_call(fn, n: int) -> float:
     return (CLOCK() - start) / n * 1e3
 
 
+def small_parts(utility, n: int = 1000) -> dict[str, float]:
+    """CPU µs of the pieces of an update that stay small whatever the networks: the TD/FV losses from the head's
+    output (forward alone, and forward + backward through autograd), and the critic's Adam step through
+    `Adam.step()` against `bpg.adam_step` (the functional kernel with the same arguments)."""
+    g = torch.Generator().manual_seed(0)
+    z0, target, fv = torch.randn(100, 2, generator=g), torch.rand(100, 2, generator=g), torch.rand(100, 2, generator=g)
+
+    def losses(z):
+        fq = torch.sigmoid(z)
+        return bpg.rms_per_objective(target - fq) + 0.75 * bpg.rms_per_objective(fv - fq)
+
+    def losses_backward():
+        z = z0.clone().requires_grad_(True)
+        torch.autograd.grad(losses(z), z)
+
+    a, r = agent(), agent()
+    for one in (a, r):  # Adam's state exists after a first step
+        bpg.update(one, batch(), utility)
+    grads = [torch.randn_like(p) for p in a.critic_params]
+
+    def step():
+        for p, grad in zip(r.critic_params, grads):
+            p.grad = grad
+        r.critic_opt.step()
+
+    work = {"TD/FV losses forward": lambda: losses(z0), "TD/FV losses forward + backward (autograd)": losses_backward,
+            "critic Adam: Adam.step()": step,
+            "critic Adam: bpg.adam_step": lambda: bpg.adam_step(a.critic_opt, a.critic_params, grads)}
+    times = {name: [] for name in work}
+    for _ in range(10):
+        for name, fn in work.items():
+            times[name].append(per_call(fn, n // 10) * 1e3)
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
 def loop_parts(n: int = 2000) -> dict[str, float]:
     """CPU µs of what `Trainer.collect` does besides the update, one call each, on a Pendulum trainer after its
     warm-up (no run directory): what batching the K seeds' loops could share at most."""
@@ -161,6 +197,9 @@ def main() -> None:
     h, w = torch.randn(100, 400), torch.randn(300, 400)
     ms = per_call(lambda: torch.nn.functional.linear(h, w), 500)
     print(f"100×400 @ 400×300 product: {ms:.3f} CPU ms = {100 * 400 * 300 / ms / 1e6:.0f} GMAC/s")
+    print("small parts, interleaved (CPU µs):")
+    for name, us in small_parts(utility).items():
+        print(f"  {name:48s} {us:6.1f}")
     print("the loop besides the update, per env step (CPU µs):")
     for name, us in loop_parts().items():
         print(f"  {name:48s} {us:6.1f}")
