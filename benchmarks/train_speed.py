@@ -224,7 +224,7 @@ def pendulum_stack(k: int, compile: bool = False):
 
 def update_times(ks: list[int], updates: int) -> dict[str, float]:
     """CPU ms of the update alone, no env: `bpg.update` of one seed, and the stacked update of K seeds (per
-    update, all K), interleaved in blocks of 10 updates, medians. Also, side by side, the same updates through
+    update, all K), interleaved in blocks of 10 updates (the order reversed every other block), medians. Also, side by side, the same updates through
     autograd — `bpg.update_autograd` (one seed) and the stack with `autograd = True` (K = 8) — the arithmetic
     both ran before their backward passes were written out."""
     stacks = {f"bpg_k{k}": pendulum_stack(k) for k in ks}
@@ -241,8 +241,11 @@ def update_times(ks: list[int], updates: int) -> dict[str, float]:
     for name, run in runs.items():
         for _ in range(3):
             run()
-    for _ in range(max(1, updates // 10)):
-        for name, run in runs.items():
+    order = list(runs.items())
+    for block in range(max(1, updates // 10)):
+        # every other block in reverse, so that no learner always runs right after the large K's (whose working set
+        # leaves the caches cold for whatever comes next)
+        for name, run in order if block % 2 == 0 else order[::-1]:
             start = time.process_time()
             for _ in range(10):
                 run()
