@@ -24,16 +24,22 @@ def describe_operator(kind: str, p: float) -> str:
 def describe_utility(node) -> str:
     from .. import ir
 
-    if isinstance(node, ir.Let):
-        return f"`{node.name}` = {describe_utility(node.body)}"
-    if isinstance(node, ir.Mean):
-        return f"{describe_operator(node.kind, node.p)} of {len(node.operands)} terms"
-    if isinstance(node, ir.Leaf):
-        return f"the single fulfillment {node.name}"
-    if isinstance(node, ir.Const):
-        return f"the constant {node.value:g}"
-    names = {ir.Not: "a negation", ir.Offset: "a priority offset", ir.Emphasis: "an emphasis"}
-    return names[type(node)]
+    match node:
+        case ir.Let(name=name, body=body):
+            return f"`{name}` = {describe_utility(body)}"
+        case ir.Mean(kind=kind, p=p, operands=operands):
+            return f"{describe_operator(kind, p)} of {len(operands)} terms"
+        case ir.Leaf(name=name):
+            return f"the single fulfillment {name}"
+        case ir.Const(value=value):
+            return f"the constant {value:g}"
+        case ir.Not():
+            return "a negation"
+        case ir.Offset():
+            return "a priority offset"
+        case ir.Emphasis():
+            return "an emphasis"
+    raise TypeError(f"not a formula node: {node!r}")
 
 
 def summary(spec) -> dict:

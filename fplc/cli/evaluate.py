@@ -59,7 +59,7 @@ def parse_assignments(spec, assignments: list[str]) -> tuple[dict, dict]:
         if info.definition is None:
             missing.append(name)
             continue
-        needed = {n.name for n in ir.walk(info.definition) if isinstance(n, (ir.Signal, ir.SignalElement))}
+        needed = ir.signal_names(info.definition)
         read |= needed
         missing.extend(sorted(s for s in needed if s not in signals and s not in missing))
     ignored = [s for s in signals if s not in read]
