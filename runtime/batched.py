@@ -33,7 +33,7 @@ import re
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -304,10 +304,10 @@ class StackedBPG:
         (grad_z,) = torch.autograd.grad(loss_a.sum(), z)
         with torch.no_grad():
             grad_h = stacked_backward(critic_p, x, outs, grad_z, None, self._buffers("critic_grad", critic_p, rows))
-            # through the critic's first layer to the action's columns only (the observation needs no gradient)
-            first = critic_p[0][:, obs.shape[-1]:, :]
-            grad_action = torch.bmm(grad_h, first.transpose(1, 2))
-            grad_za = torch.ops.aten.tanh_backward(grad_action, action)
+            # through the critic's first layer to its whole input, then the action's columns, as autograd does (a
+            # product over the action's rows alone sums differently: K = 1 would no longer be the single run's)
+            grad_x = torch.bmm(grad_h, critic_p[0].transpose(1, 2))
+            grad_za = torch.ops.aten.tanh_backward(grad_x.narrow(2, obs.shape[-1], action.shape[-1]), action)
             stacked_backward(actor_p, obs, actor_outs, grad_za, self.grads["actor_params"],
                              self._buffers("actor_grad", actor_p, rows))
         self._clip_and_adam("actor_opt", actor_p, self.grads["actor_params"], self.config.actor_lr, active)
@@ -422,6 +422,17 @@ class StackedBPG:
                 counts[index][i] = 0.0 if entry is None else float(entry["step"])
 
 
+class _Layer(NamedTuple):
+    weight: torch.Tensor
+    bias: torch.Tensor
+
+
+class _ActingActor(NamedTuple):
+    """What `bpg.act` reads of an actor: its linear layers."""
+
+    linears: list[_Layer]
+
+
 class SeedLearner(Learner):
     """One seed of a batch behind the learner interface, for its `Trainer`: acting is that seed's own
     `bpg.Learner` (whose weights are views of the stack), `update` queues the batch for the stacked update, and
@@ -440,10 +451,22 @@ class SeedLearner(Learner):
         return self.inner.agent
 
     def explore(self, obs):
-        return self.inner.explore(obs)
+        """`bpg.Learner.explore` (the same noise scale, the seed's own generator) with the actor's weights in the
+        single-seed layout (`actor`)."""
+        inner = self.inner
+        u_last = None if inner.problem.no_fpl else inner.u_last
+        return bpg.act(self.actor(), obs, bpg.noise_std(inner.config, u_last), inner.noise_gen)
 
     def act(self, obs):
-        return self.inner.act(obs)
+        return bpg.act(self.actor(), obs)
+
+    def actor(self) -> "_ActingActor":
+        """The seed's actor weights as contiguous (out, in) copies: its parameters are transposed views of the
+        stack, and a matrix-vector product over a transposed matrix sums in another order, so acting on the views
+        gave actions that differed from the single-seed run's at float32 rounding. The copies are the actor's few
+        thousand weights, per call."""
+        return _ActingActor([_Layer(layer.weight.detach().contiguous(), layer.bias.detach())
+                             for layer in self.inner.agent.actor.linears])
 
     def update(self, batch: dict) -> dict:
         self.stack.queue(self.index, batch)

@@ -24,7 +24,8 @@ SPEC = ROOT / "specs" / "pendulum.fpl"
 # GEMM, so each forward/backward value differs by a few ulps (relative ≈ 1e-7); Adam's step m/√v passes a
 # gradient's relative error on to a step of size ≈ lr = 3e-3, so the weights drift apart by ≈ lr · 1e-7 per update.
 # Measured here: 1.9e-7 on the weights after 6 updates of 3 seeds, losses within 1.5e-7 relative (with K = 1 the
-# kernels are the same and the result is bit-identical; the full 400-300 critic after 20 updates: 8.3e-6).
+# kernels sum alike and the result is bit-identical, which the test checks; the full 400-300 critic after 20
+# updates: 8.3e-6).
 # The bounds leave a 10x margin.
 WEIGHT_ATOL, METRIC_RTOL = 2e-6, 1e-5
 
@@ -64,6 +65,8 @@ def test_batched_updates_agree_with_single_seed_updates(k):
         for a, b in zip(single.parameters(), stacked.parameters()):
             worst = max(worst, float((a - b).detach().abs().max()))
     assert worst <= WEIGHT_ATOL
+    if k == 1:  # one seed: the batched kernels sum as the single-seed ones do
+        assert worst == 0.0
     # Each seed's state is the single-seed format: a fresh bpg.Learner loads it and continues like the single run.
     for i, single in enumerate(singles):
         state = stack.state_dict(i)
@@ -258,3 +261,15 @@ def test_a_batched_episode_row_shows_the_losses_of_its_own_last_update(tmp_path)
         assert row["step"] == "400"
         for name in ("loss/critic", "loss/actor", "utility"):
             assert float(row[name]) == pytest.approx(trainer.last_metrics[name], rel=1e-5)  # the CSV keeps 6 digits
+
+
+def test_a_batch_of_one_seed_is_the_single_seed_run_bit_for_bit(tmp_path):
+    """K = 1: the stacked update's kernels sum as the single-seed ones do, and acting is the seed's own, so the
+    batched run is `fplc train --seed 3` exactly: weights, and every metrics row but the wall-clock columns."""
+    batch = batched.start_batch(options(tmp_path / "batch", steps=300, seed=3), [3], fplc.load(SPEC), SMALL)
+    assert batch.run() == "done"
+    single = training.start(options(tmp_path / "single", steps=300, seed=3), fplc.load(SPEC), SMALL)
+    assert single.run() == "done"
+    (seed,) = batch.trainers
+    assert all(torch.equal(a, b) for a, b in zip(seed.agent.parameters(), single.agent.parameters()))
+    assert csv_rows(seed.run_dir) == csv_rows(single.run_dir)
