@@ -80,6 +80,9 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     "fpl-sac-nofpl": {"algo": "fpl-sac", "no_fpl": True},
     "fpl-crossq": {"algo": "fpl-crossq"},
     "fpl-crossq-nofpl": {"algo": "fpl-crossq", "no_fpl": True},
+    # the RL Zoo's CrossQ Pendulum entry gives CrossQ policy_delay 2 and a 100-step warm-up: the same for fpl-crossq
+    # (200: its first update needs a finished episode's FV_obs)
+    "fpl-crossq-zoo": {"algo": "fpl-crossq", "learning_starts": 200, "policy_delay": 2},
     # Warm-up: the fplc learners' 1,000 uniform steps against SB3's 100 on Pendulum (the zoo keeps SB3's default).
     # Updates start after the first finished episode either way (FV_obs is known only then): step 200 on Pendulum.
     "fpl-td3-start200": {"algo": "fpl-td3", "learning_starts": 200},
