@@ -184,12 +184,16 @@ def ablation_rows(runs: list[dict], env: str) -> list[dict]:
     return rows
 
 
+GOAL_MIN_SEEDS = 2
+
+
 def goal_rows(runs: list[dict], env: str) -> dict | None:
     """The issue's goal on one env: the best fplc learner's median steps to the headline threshold against the
-    best baseline variant's (min over medians; a failure-median is +inf). None while either side has no run."""
+    best baseline variant's (min over medians; a failure-median is +inf), each side among the variants with at
+    least GOAL_MIN_SEEDS runs (a single lucky seed is not a median). None while either side has none."""
     threshold = THRESHOLDS[env][0]
-    ours = [s for s in (summarize(runs, env, a, threshold) for a in FPLC_LEARNERS) if s.n]
-    theirs = [s for s in (summarize(runs, env, a, threshold) for a in BASELINES) if s.n]
+    ours = [s for s in (summarize(runs, env, a, threshold) for a in FPLC_LEARNERS) if s.n >= GOAL_MIN_SEEDS]
+    theirs = [s for s in (summarize(runs, env, a, threshold) for a in BASELINES) if s.n >= GOAL_MIN_SEEDS]
     if not ours or not theirs:
         return None
     best_ours = min(ours, key=lambda s: s.median)
@@ -501,7 +505,8 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
         lines += ["", "## Goal: the best fplc learner against the best baseline variant", "",
                   "Per env, the fplc learner (BPG, FPL-TD3, FPL-SAC, FPL-CrossQ) and the baseline variant (zoo "
                   "settings, or the same with a 1k-step warm-up: `-ls1k`) with the lowest median steps to the "
-                  "headline threshold; the issue's goal is a ratio ≤ 1 on every env and ≤ 0.67 on at least two.",
+                  f"headline threshold, among the variants with at least {GOAL_MIN_SEEDS} runs; the issue's goal "
+                  "is a ratio ≤ 1 on every env and ≤ 0.67 on at least two.",
                   "", "| env | threshold | best fplc learner | median (success) | best baseline | median (success) "
                   "| ratio |", "|---|---|---|---|---|---|---|"]
         for g in goals:
