@@ -65,8 +65,7 @@ def parse_assignments(spec, assignments: list[str]) -> tuple[dict, dict]:
     ignored = [s for s in signals if s not in read]
     if ignored:  # every fulfillment computed from it was given directly: the signal would change nothing
         overridden = [f for f, info in spec.fulfillments.items() if f in fulfillments and info.definition is not None
-                      and any(n.name in ignored for n in ir.walk(info.definition)
-                              if isinstance(n, (ir.Signal, ir.SignalElement)))]
+                      and not ir.signal_names(info.definition).isdisjoint(ignored)]
         raise usage_error(f"{', '.join(ignored)} would be ignored: "
                           + (f"{', '.join(overridden)} {'is' if len(overridden) == 1 else 'are'} given directly. "
                              if overridden else "no fulfillment is computed from it. ")
