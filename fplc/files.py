@@ -73,3 +73,37 @@ def _fsync_folder(folder: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+class LockHeld(Exception):
+    """Another process holds the lock at `path`; `holder` is what it wrote there (its pid, or a description)."""
+
+    def __init__(self, path: Path, holder: str):
+        super().__init__(f"{path} is held by {holder}")
+        self.path, self.holder = path, holder
+
+
+class ProcessLock:
+    """An exclusive `flock` on `path` while this process holds it: a second holder gets `LockHeld` at once
+    instead of waiting. The kernel releases it when the process ends however it ends, so a kill leaves no stale
+    lock; the file records `note` (who holds it) for the other process's message. POSIX only (fcntl)."""
+
+    def __init__(self, path: str | os.PathLike, note: str):
+        import fcntl
+
+        self.path = Path(path)
+        self.fd: int | None = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(self.fd, 200).decode("utf-8", "replace").strip() or "another process"
+            os.close(self.fd)
+            self.fd = None
+            raise LockHeld(self.path, holder) from None
+        os.ftruncate(self.fd, 0)
+        os.write(self.fd, f"{note}\n".encode())
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing the descriptor releases the flock
+            self.fd = None

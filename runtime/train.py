@@ -52,7 +52,7 @@ from typing import Callable
 
 import numpy as np
 
-from fplc.files import atomic_save, atomic_write
+from fplc.files import LockHeld, ProcessLock, atomic_save, atomic_write
 
 from . import adapters
 from .learner import ALGOS, DEFAULT_ALGO, Learner, LoopConfig, Problem, config_class, make_learner
@@ -306,25 +306,15 @@ class RunLock:
     message."""
 
     def __init__(self, run_dir: Path):
-        import fcntl
-
         self.path = run_dir / LOCK
-        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            holder = os.read(self.fd, 64).decode("ascii", "replace").strip() or "another process"
-            os.close(self.fd)
-            self.fd = None
-            raise TrainError(f"{run_dir} is being trained by process {holder} (it holds {self.path}); "
+            self._lock = ProcessLock(self.path, str(os.getpid()))
+        except LockHeld as held:
+            raise TrainError(f"{run_dir} is being trained by process {held.holder} (it holds {self.path}); "
                              f"wait for it to finish or stop it first") from None
-        os.ftruncate(self.fd, 0)
-        os.write(self.fd, f"{os.getpid()}\n".encode())
 
     def release(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)  # closing the descriptor releases the flock
-            self.fd = None
+        self._lock.release()
 
 
 # ---------------------------------------------------------------------------------------------- the trainer

@@ -74,29 +74,20 @@ class FolderLock:
     releases it however the process ends, so a killed driver leaves no stale lock; the file names the holder."""
 
     def __init__(self, root: Path):
-        import fcntl
         import os
+
+        from ..files import LockHeld, ProcessLock
 
         root.mkdir(parents=True, exist_ok=True)
         self.path = root / LOCK_FILE
-        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            holder = os.read(self.fd, 200).decode("utf-8", "replace").strip() or "another process"
-            os.close(self.fd)
-            self.fd = None
-            raise SweepError(f"{root} is being run by {holder} (it holds {self.path}); wait for it or stop it "
+            self._lock = ProcessLock(self.path, f"fplc sweep, pid {os.getpid()} on {socket.gethostname()}")
+        except LockHeld as held:
+            raise SweepError(f"{root} is being run by {held.holder} (it holds {self.path}); wait for it or stop it "
                              f"(Ctrl-C) first") from None
-        os.ftruncate(self.fd, 0)
-        os.write(self.fd, f"fplc sweep, pid {os.getpid()} on {socket.gethostname()}\n".encode())
 
     def release(self) -> None:
-        import os
-
-        if self.fd is not None:
-            os.close(self.fd)  # closing the descriptor releases the flock
-            self.fd = None
+        self._lock.release()
 
 
 def write_sweep_file(sweep: Sweep, out: str | Path) -> Path:
