@@ -111,14 +111,18 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """FQ(s, a): one network, one output per objective."""
 
-    def __init__(self, obs_dim: int, act_dim: int, n_objectives: int, hidden: tuple[int, ...], head: str):
+    def __init__(self, obs_dim: int, act_dim: int, n_objectives: int, hidden: tuple[int, ...], head: str,
+                 scale: float = 1.0):
         super().__init__()
         self.net = mlp([obs_dim + act_dim, *hidden, n_objectives])
         self.linears = [m for m in self.net if isinstance(m, nn.Linear)]
         self.head = head
+        self.scale = scale  # the last layer's output × this before the head (the other learners' critic_scale)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out = mlp_forward(self.linears, torch.cat([obs, action], dim=-1))
+        if self.scale != 1.0:
+            out = out * self.scale
         return torch.sigmoid(out) if self.head == "sigmoid" else out
 
 

@@ -55,7 +55,8 @@ from torch import nn
 
 from .fpl_sac import (SquashedGaussianActor, Temperature, actor_objective, bounded_log_std, soft_td_target,
                       validate_sac_fields)
-from .fpl_td3 import DeterministicPolicy, as_metrics, critic_head, fpl_critic_loss, gradient_step, obs_tensor
+from .fpl_td3 import (DeterministicPolicy, as_metrics, critic_head, critic_output_scale, fpl_critic_loss, gradient_step,
+                      obs_tensor)
 from .learner import Learner as LearnerBase
 from .learner import LoopConfig, Problem
 
@@ -90,8 +91,6 @@ class Config(LoopConfig):
         validate_sac_fields(self)
         if not 0.0 <= self.adam_beta1 < 1.0:
             raise ValueError(f"adam_beta1 must lie in [0, 1), got {self.adam_beta1}")
-        if self.critic_scale not in ("q", "fq"):
-            raise ValueError(f"critic_scale must be 'q' or 'fq', got {self.critic_scale!r}")
         if not 0.0 < self.renorm_momentum <= 1.0:
             raise ValueError(f"renorm_momentum must lie in (0, 1], got {self.renorm_momentum}")
         for name in ("renorm_warmup", "renorm_relax"):
@@ -153,7 +152,7 @@ class RenormCritic(nn.Module):
         layers.append(nn.Linear(sizes[-1], n_objectives))
         self.net = nn.Sequential(*layers)
         self.head = head
-        self.scale = (1.0 - config.gamma) if config.critic_scale == "q" else 1.0
+        self.scale = critic_output_scale(config)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out = self.net(torch.cat([obs, action], dim=-1)) * self.scale

@@ -54,8 +54,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from .bpg import mlp, mlp_forward, soft_update
-from .fpl_td3 import (DeterministicPolicy, TwinCritic, as_metrics, critic_head, fpl_critic_loss, gradient_step,
-                      min_over_twins, obs_tensor, validate_fpl_fields)
+from .fpl_td3 import (DeterministicPolicy, TwinCritic, as_metrics, critic_head, critic_output_scale, fpl_critic_loss,
+                      gradient_step, min_over_twins, obs_tensor, validate_fpl_fields)
 from .learner import Learner as LearnerBase
 from .learner import LoopConfig, Problem
 
@@ -75,6 +75,7 @@ class Config(LoopConfig):
     actor_hidden: tuple[int, ...] = (256, 256)  # actor hidden layers (ReLU; paper: 256, 256)
     critic_hidden: tuple[int, ...] = (256, 256)  # hidden layers of each twin (ReLU; paper: 256, 256)
     critic_head: str = "sigmoid"  # "sigmoid": FQ ∈ (0, 1) by construction; "linear" (forced with --no-fpl)
+    critic_scale: str = "fq"  # "fq": the last layer outputs FQ's logit; "q": on Q's scale (fpl_td3.critic_output_scale)
     alpha_fv: float = 0.75  # weight α_FV of the observed-value loss L_FV (BPG's default)
     alpha_init: float = 0.1  # initial temperature α (fulfillment per step per nat; see the docstring)
     autotune: bool = True  # tune α to the target entropy; false: α stays alpha_init
@@ -187,7 +188,8 @@ class Learner(LearnerBase):
         obs_dim, act_dim, n = problem.obs_dim, problem.act_dim, problem.n_objectives
         self.head = critic_head(problem, config)
         self.actor = SquashedGaussianActor(obs_dim, act_dim, config.actor_hidden)
-        self.critic = TwinCritic(obs_dim, act_dim, n, config.critic_hidden, self.head)
+        self.critic = TwinCritic(obs_dim, act_dim, n, config.critic_hidden, self.head,
+                                 critic_output_scale(config))
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.temperature = Temperature(config, act_dim)
         self.actor_params = list(self.actor.parameters())

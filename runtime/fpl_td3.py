@@ -59,6 +59,7 @@ class Config(LoopConfig):
     actor_hidden: tuple[int, ...] = (256, 256)  # actor hidden layers (ReLU)
     critic_hidden: tuple[int, ...] = (256, 256)  # hidden layers of each twin (ReLU)
     critic_head: str = "sigmoid"  # "sigmoid": FQ ∈ (0, 1) by construction; "linear" (forced with --no-fpl)
+    critic_scale: str = "fq"  # "fq": the last layer outputs FQ's logit; "q": on Q's scale (see critic_output_scale)
     alpha_fv: float = 0.75  # weight α_FV of the observed-value loss L_FV (BPG's default)
     exploration_noise: float = 0.1  # std of the Gaussian action noise while training, in [-1, 1] units
     policy_noise: float = 0.2  # std σ̃ of target policy smoothing noise
@@ -87,6 +88,8 @@ def validate_fpl_fields(config) -> None:
         raise ValueError(f"critic_head must be 'sigmoid' or 'linear', got {config.critic_head!r}")
     if config.alpha_fv < 0.0:
         raise ValueError(f"alpha_fv must be ≥ 0, got {config.alpha_fv}")
+    if config.critic_scale not in ("q", "fq"):
+        raise ValueError(f"critic_scale must be 'q' or 'fq', got {config.critic_scale!r}")
     if config.max_grad_norm < 0.0:
         raise ValueError(f"max_grad_norm must be ≥ 0 (0 = off), got {config.max_grad_norm}")
     for name in ("actor_hidden", "critic_hidden"):
@@ -101,10 +104,11 @@ FQCritic = Critic  # BPG's FQ critic (one network, n outputs, sigmoid or linear 
 class TwinCritic(nn.Module):
     """Two independently initialised FQ critics; `forward` stacks them: (2, batch, n)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, n_objectives: int, hidden: tuple[int, ...], head: str):
+    def __init__(self, obs_dim: int, act_dim: int, n_objectives: int, hidden: tuple[int, ...], head: str,
+                 scale: float = 1.0):
         super().__init__()
-        self.q1 = FQCritic(obs_dim, act_dim, n_objectives, hidden, head)
-        self.q2 = FQCritic(obs_dim, act_dim, n_objectives, hidden, head)
+        self.q1 = FQCritic(obs_dim, act_dim, n_objectives, hidden, head, scale)
+        self.q2 = FQCritic(obs_dim, act_dim, n_objectives, hidden, head, scale)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return torch.stack([self.q1(obs, action), self.q2(obs, action)])
@@ -175,6 +179,13 @@ def obs_tensor(obs) -> torch.Tensor:
     return torch.as_tensor(np.asarray(obs), dtype=torch.float32)
 
 
+def critic_output_scale(config) -> float:
+    """critic_scale "q": the critic's last layer outputs on Q's scale, FQ = head((1 − γ)·z), so that Adam's
+    per-step change of the values relative to the reward is CrossQ's/SAC's own (see fpl_crossq's docstring);
+    "fq": FQ = head(z), BPG's parametrisation."""
+    return 1.0 - config.gamma if config.critic_scale == "q" else 1.0
+
+
 def critic_head(problem: Problem, config) -> str:
     """--no-fpl's objective is the env's reward, not a fulfillment: it always gets the linear head."""
     return "linear" if problem.no_fpl else config.critic_head
@@ -192,7 +203,7 @@ class Learner(LearnerBase):
         head = critic_head(problem, config)
         self.actor = mlp([obs_dim, *config.actor_hidden, act_dim])
         self.actor_linears = [m for m in self.actor if isinstance(m, nn.Linear)]
-        self.critic = TwinCritic(obs_dim, act_dim, n, config.critic_hidden, head)
+        self.critic = TwinCritic(obs_dim, act_dim, n, config.critic_hidden, head, critic_output_scale(config))
         self.actor_target = copy.deepcopy(self.actor)
         self.actor_target_linears = [m for m in self.actor_target if isinstance(m, nn.Linear)]
         self.critic_target = copy.deepcopy(self.critic)

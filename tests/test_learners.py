@@ -400,6 +400,11 @@ def test_crossq_critic_scale_q_is_crossq_on_q_itself():
     torch.testing.assert_close(a.temperature.alpha, (1 - gamma) * b.temperature.alpha, rtol=1e-5, atol=0)
 
 
-def test_crossq_critic_scale_is_validated():
+@pytest.mark.parametrize("algo", LEARNERS)
+def test_critic_scale_is_validated_and_scales_the_last_layer(algo):
     with pytest.raises(ValueError, match="critic_scale"):
-        small_config("fpl-crossq", critic_scale="Q").validate()
+        small_config(algo, critic_scale="Q").validate()
+    batch = make_batch(n=1)
+    fq, q = (build(algo, no_fpl=True, critic_scale=scale).critic.q1(batch["obs"], batch["action"])
+             for scale in ("fq", "q"))
+    torch.testing.assert_close(q, (1 - 0.9) * fq)  # same initial weights, γ = 0.9: the output × (1 − γ)
