@@ -83,6 +83,9 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # the RL Zoo's CrossQ Pendulum entry gives CrossQ policy_delay 2 and a 100-step warm-up: the same for fpl-crossq
     # (200: its first update needs a finished episode's FV_obs)
     "fpl-crossq-zoo": {"algo": "fpl-crossq", "learning_starts": 200, "policy_delay": 2},
+    # the critic's last layer on Q's scale (critic_scale "q", fpl-crossq's default) on the target-network cores
+    "fpl-td3-qscale": {"algo": "fpl-td3", "critic_scale": "q"},
+    "fpl-sac-qscale": {"algo": "fpl-sac", "critic_scale": "q"},
     # Warm-up: the fplc learners' 1,000 uniform steps against SB3's 100 on Pendulum (the zoo keeps SB3's default).
     # Updates start after the first finished episode either way (FV_obs is known only then): step 200 on Pendulum.
     "fpl-td3-start200": {"algo": "fpl-td3", "learning_starts": 200},
