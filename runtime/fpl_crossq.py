@@ -35,12 +35,12 @@ fpl-sac's actor, temperature and (1 − γ)-scaled soft target (see `fplc.runtim
 
 Measured with benchmarks/crossq_probe.py (Pendulum-v1, one thread; returns of the deterministic policy):
 with "fq" fpl-crossq did not learn Pendulum, with or without FPL (--no-fpl with sb3-contrib's settings: −1046 at
-3k, where sb3-contrib's CrossQ reaches −168 at 4k on this loop's 1,000 warm-up steps). From the same weights, on the
-same batches (benchmarks/crossq_compare.py), one update left fpl-crossq's "fq" critic 25 times its values' size away
-from sb3-contrib's (4.9e-2 against values of 0.002); on Q's scale the two agreed to 1 % (0.3 % after 25 updates,
-the rest BatchRenorm's biased variance and rounding). The same
---no-fpl run with rewards × 1/(1 − γ) and α₀ × 1/(1 − γ) (`--reward-scale 100`) reached −147 at 4k. With "q",
-FPL on specs/pendulum.fpl, default settings: seed 0 −496 / −741 / −195 at 4k / 5k / 6k, seed 1 −747 / −134 / −138.
+3k, where sb3-contrib's CrossQ reaches −168 at 4k on this loop's 1,000 warm-up steps). From the same weights,
+on the same batches (benchmarks/crossq_compare.py), one update left fpl-crossq's "fq" critic 25 times its values'
+size away from sb3-contrib's (4.9e-2 against values of 0.002); on Q's scale the two agreed to 1 % (0.3 % after 25
+updates, the rest BatchRenorm's biased variance and rounding). The same --no-fpl run with rewards × 1/(1 − γ) and
+α₀ × 1/(1 − γ) (`--reward-scale 100`) reached −147 at 4k. With "q", FPL on specs/pendulum.fpl, default settings:
+seed 0 −496 / −741 / −195 at 4k / 5k / 6k, seed 1 −747 / −134 / −138.
 The benchmark's numbers are in docs/benchmarks.md.
 """
 
@@ -84,7 +84,7 @@ class Config(LoopConfig):
     renorm_relax: int = 0  # steps over which r_max, d_max relax linearly to 3, 5; 0 = at once (SBX)
     max_grad_norm: float = 0.0  # gradient-norm clip for actor and critics; 0 = off (paper)
     actor_renorm: bool = True  # BatchRenorm in the actor too (SBX and sb3-contrib do; False: fpl-sac's plain actor)
-    critic_scale: str = "q"  # "q": the last layer outputs on Q's scale, FQ = head((1 − γ)·z) (see docstring); "fq": head(z)
+    critic_scale: str = "q"  # "q": the last layer on Q's scale, FQ = head((1 − γ)·z) (docstring); "fq": head(z)
 
     def validate(self) -> None:
         super().validate()
