@@ -273,6 +273,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stop-at-threshold", action="store_true",
                         help="end each run at its first evaluation reaching the env's strictest threshold "
                              "(steps to threshold are still measured; learning curves stop there)")
+    parser.add_argument("--batch-seeds", action="store_true",
+                        help="train each BPG arm's seeds as one batched job (one process, one stacked update; the "
+                             "sweep's batch_seeds; K = 8 seeds train at 1.4-1.6x one seed's aggregate rate, docs/performance.md)")
     parser.add_argument("--dry-run", action="store_true", help="write the sweep file, print the plan and exit")
     parser.add_argument("--out", default=str(SWEEPS_DIR), help="where the sweep's folder <name>/ goes "
                         "(default: sweeps/)")
@@ -313,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     sweep_file = folder / "sweep.toml"
     text = builder().build(envs, algos, ",".join(map(str, seeds)), args.name, folder, steps=args.steps,
                            eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                           stop_at_threshold=args.stop_at_threshold)
+                           stop_at_threshold=args.stop_at_threshold, batch_seeds=args.batch_seeds)
     from fplc.files import atomic_write
 
     atomic_write(sweep_file, text)

@@ -422,6 +422,11 @@ class StackedBPG:
                 counts[index][i] = 0.0 if entry is None else float(entry["step"])
 
 
+def _row_major(tensor: torch.Tensor) -> torch.Tensor:
+    """A copy with the standard strides of its shape (what nn.Linear's own weights have)."""
+    return torch.empty(tensor.shape, dtype=tensor.dtype).copy_(tensor)
+
+
 class _Layer(NamedTuple):
     weight: torch.Tensor
     bias: torch.Tensor
@@ -464,8 +469,10 @@ class SeedLearner(Learner):
         """The seed's actor weights as contiguous (out, in) copies: its parameters are transposed views of the
         stack, and a matrix-vector product over a transposed matrix sums in another order, so acting on the views
         gave actions that differed from the single-seed run's at float32 rounding. The copies are the actor's few
-        thousand weights, per call."""
-        return _ActingActor([_Layer(layer.weight.detach().contiguous(), layer.bias.detach())
+        thousand weights, per call. Not `.contiguous()`: a one-output layer's (1, in) view counts as contiguous with
+        strides (1, 1) and is returned as it is, and F.linear then takes the transposed kernel — the deterministic
+        actions (evaluation) of a batch of one differed from the single run's in the last bits."""
+        return _ActingActor([_Layer(_row_major(layer.weight.detach()), layer.bias.detach())
                              for layer in self.inner.agent.actor.linears])
 
     def update(self, batch: dict) -> dict:
@@ -516,10 +523,14 @@ class BatchedTrainer:
         self._can_snapshot = [t.env.snapshot() is not None for t in trainers]
         self._stop = False
         self.notices = [notice for t in trainers for notice in t.notices]
+        # The seeds still training (indices into `trainers`); `run`'s callback can end one early ("stopped":
+        # checkpointed and closed) while the others go on. The stacked update serves whichever seeds queued a batch.
+        self.active = list(range(len(trainers)))
+        self.stopped: list[int] = []
 
     @property
     def step(self) -> int:
-        return self.trainers[0].step
+        return self.trainers[self.active[0] if self.active else 0].step
 
     @property
     def finished(self) -> bool:
@@ -534,22 +545,34 @@ class BatchedTrainer:
             self.trainers[i].save()
 
     def collect(self) -> list[bool]:
-        """One env step of every seed, then their queued updates as one; which seeds' episodes ended."""
-        ended = [t.collect() for t in self.trainers]
+        """One env step of every active seed, then their queued updates as one; which seeds' episodes ended (False
+        for a seed that no longer trains)."""
+        ended = [False] * len(self.trainers)
+        for i in self.active:
+            ended[i] = self.trainers[i].collect()
         for i, metrics in self.stack.flush().items():
             self.seeds[i].latest = self.trainers[i].last_metrics = metrics
-        for t in self.trainers:
-            t.log_pending_episode()
+        for i in self.active:
+            self.trainers[i].log_pending_episode()
         return ended
 
     def evaluate(self) -> None:
-        for t in self.trainers:
-            t.evaluate()
+        for i in self.active:
+            self.trainers[i].evaluate()
+
+    def stop_seed(self, index: int) -> None:
+        """End seed `index` here, as `Trainer.run` ends a run whose callback returned False: a checkpoint at this
+        step, then its files closed; the batch goes on with the others."""
+        if index in self.active:
+            self.save([index])
+            self.trainers[index].close()
+            self.active.remove(index)
+            self.stopped.append(index)
 
     def progress(self) -> Progress:
-        """The batch as one run for the CLI's display: seed 0's clock, the mean over seeds of the latest
-        evaluation and utility."""
-        first = self.trainers[0].progress()
+        """The batch as one run for the CLI's display: the first active seed's clock, the mean over seeds of the
+        latest evaluation and utility."""
+        first = self.trainers[self.active[0] if self.active else 0].progress()
         evals = [t.last_eval for t in self.trainers if t.last_eval is not None]
         if evals and len(evals) == len(self.trainers):
             key = tuple(id(e) for e in evals)
@@ -561,8 +584,14 @@ class BatchedTrainer:
         first.utility = float(np.mean(utilities)) if utilities else None
         return first
 
-    def run(self, progress: Callable[[Progress], None] | None = None, progress_every: float = 0.25) -> str:
-        """Train every seed to its `options.steps`: "done", "interrupted" (checkpoints saved) or "finished"."""
+    def run(self, progress: Callable[[Progress], None] | None = None, progress_every: float = 0.25,
+            callback: Callable[[int, Trainer], bool | None] | None = None) -> str:
+        """Train every seed to its `options.steps`: "done", "interrupted" (checkpoints saved) or "finished";
+        "stopped" when `callback` ended every seed.
+
+        `callback(index, trainer)` is called after every env step for each seed still training (as `Trainer.run`'s
+        with `callback_every=1`; the sweep evaluates and stops at a threshold through it): returning False ends that
+        seed there (`stop_seed`: listed in `stopped`), and the others go on."""
         options = self.trainers[0].options
         if self.finished:
             self.close()
@@ -579,11 +608,19 @@ class BatchedTrainer:
                 if options.eval_every > 0 and self.step % options.eval_every == 0 and self.step < options.steps:
                     self.evaluate()
                     due = [True] * len(due)
+                if callback is not None:
+                    for i in list(self.active):
+                        if callback(i, self.trainers[i]) is False:
+                            self.stop_seed(i)
+                            due[i] = False
+                    if not self.active:
+                        status = "stopped"
+                        break
                 if (options.checkpoint_every and self.step - last_saved >= options.checkpoint_every) or \
                         (options.checkpoint_seconds and time.monotonic() - last_time >= options.checkpoint_seconds):
                     due = [True] * len(due)
                     last_saved, last_time = self.step, time.monotonic()
-                ready = [i for i, d in enumerate(due) if d and (ended[i] or self._can_snapshot[i])]
+                ready = [i for i in self.active if due[i] and (ended[i] or self._can_snapshot[i])]
                 if ready:
                     self.save(ready)
                     for i in ready:
@@ -593,7 +630,7 @@ class BatchedTrainer:
                     next_report = time.perf_counter() + progress_every
             if status == "done":
                 self.evaluate()
-            self.save()
+            self.save(list(self.active))
         finally:
             self.close()
         if progress is not None:

@@ -273,3 +273,4 @@ def test_a_batch_of_one_seed_is_the_single_seed_run_bit_for_bit(tmp_path):
     (seed,) = batch.trainers
     assert all(torch.equal(a, b) for a, b in zip(seed.agent.parameters(), single.agent.parameters()))
     assert csv_rows(seed.run_dir) == csv_rows(single.run_dir)
+    assert seed.last_eval == single.last_eval  # the deterministic actions too, to the last bit (not just 6 digits)

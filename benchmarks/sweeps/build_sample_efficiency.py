@@ -100,9 +100,10 @@ def groups(h, envs, algos, steps: int | None = None) -> list[dict]:
 
 def build(envs=None, algos=None, seeds: str = "0-4", name: str = "sample-efficiency", folder: Path = OUT.parent,
           steps: int | None = None, eval_every: int = 1000, eval_episodes: int = 10,
-          stop_at_threshold: bool = True) -> str:
+          stop_at_threshold: bool = True, batch_seeds: bool = False) -> str:
     """The sweep file's text, its spec paths relative to `folder` (where it will be written); `steps` replaces
-    the per-env budgets (`DEFAULT_STEPS`)."""
+    the per-env budgets (`DEFAULT_STEPS`); `batch_seeds` trains each BPG arm's seeds as one batched job (the
+    sweep's `batch_seeds`; the other learners' trials stay one per seed)."""
     h = harness()
     envs = list(envs or h.ENVS)
     algos = list(algos or DEFAULT_ALGOS)
@@ -119,6 +120,8 @@ def build(envs=None, algos=None, seeds: str = "0-4", name: str = "sample-efficie
              "[hyperparameters]", f"eval_episodes = {toml_value(eval_episodes)}", ""]
     for group in groups(h, envs, algos, steps):  # paths in a sweep file are relative to the file
         group["spec"] = os.path.relpath(ROOT / group["spec"], Path(folder).resolve())
+        if batch_seeds and group["learner"] == "bpg":
+            group["batch_seeds"] = True
         lines.append("[[group]]")
         hyper = group.pop("hyperparameters", None)
         lines += [f"{k} = {toml_value(v)}" for k, v in group.items()]

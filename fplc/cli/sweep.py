@@ -133,8 +133,9 @@ def run(
     sweep_file: Path = typer.Argument(..., metavar="SWEEP.toml", help="The sweep file (docs/sweeps.md)."),
     address: Optional[str] = typer.Option(None, "--address", help="Join a Ray cluster: auto (the one on this "
                                           "machine) or HOST:PORT of its head. Omitted: start a local Ray."),
-    max_concurrent: Optional[int] = typer.Option(None, "--max-concurrent", help="At most N trials at once "
-                                                 "(default: as many as the cluster has CPUs; each takes one)."),
+    max_concurrent: Optional[int] = typer.Option(None, "--max-concurrent", help="At most N trials at once, "
+                                                 "a batch of seeds (batch_seeds) counting as one (default: as many as "
+                                                 "the cluster has CPUs; each takes one)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the sweep: skip finished trials, resume "
                                 "interrupted ones from their checkpoints."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Check the sweep and print its trials; run nothing."),
@@ -161,8 +162,12 @@ def run(
         err.print(f"{len(problems)} problem{'s' if len(problems) != 1 else ''}; no trial was started")
         raise typer.Exit(EXIT_ERRORS)
     counts = {a: sum(p.action == a for p in planned) for a in ("new", "resume", "done")}
+    batched = [job for job in driver.jobs(planned) if job[0].trial.batch_seeds]
     summary = (f"{sweep.name}: {len(planned)} trials ({counts['new']} new, {counts['resume']} to resume, "
                f"{counts['done']} done) in {out_dir / sweep.name}")
+    if batched:
+        summary += (f"; {sum(len(job) for job in batched)} of them in {len(batched)} batch"
+                    f"{'es' if len(batched) != 1 else ''} of seeds")
     if dry_run:  # one line per trial: greppable, never cut to the terminal's width
         from ..sweep.config import grid_summary
 
@@ -174,6 +179,7 @@ def run(
             details += [f"hyperparameters {grid_summary(t.hyperparameters)}"] if t.hyperparameters else []
             details += [f"evaluator {t.evaluator}"] if t.evaluator != "trainer" else []
             details += [f"stops at return {t.threshold:g}"] if t.stop_at_threshold else []
+            details += ["batched with the arm's other seeds"] if t.batch_seeds else []
             out.print(f"{p.action:6} {t.name}  ({'; '.join(details)})")
         raise typer.Exit(EXIT_OK)
     if not any(p.action != "done" for p in planned):

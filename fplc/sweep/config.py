@@ -38,6 +38,8 @@ from typing import Any
 SB3_PREFIX = "sb3:"
 # The baselines a trial can run: SB3 and sb3-contrib off-policy algorithms (fplc.sweep.sb3 builds them).
 SB3_ALGOS = ("sac", "td3", "ddpg", "tqc", "crossq")
+# The learner whose seeds can train as one batch (fplc.runtime.batched, `fplc train --seeds`).
+BATCHED_LEARNER = "bpg"
 
 # Keys a trial takes, at the top level (defaults) or in a [[group]] (overrides), with their one-line help.
 TRIAL_KEYS: dict[str, str] = {
@@ -58,6 +60,8 @@ TRIAL_KEYS: dict[str, str] = {
     "stop_at_threshold": "true: end a trial at its first evaluation reaching the threshold (its curve stops there)",
     "evaluator": "\"trainer\" (the learner's own evaluation, the default) or \"gymnasium\" (the benchmark's batched "
                  "evaluator of gymnasium.make(env); fplc.sweep.evaluation)",
+    "batch_seeds": "true: the arm's seeds train together in one process, one stacked update for all of them "
+                   "(`fplc train --seeds`; bpg only): one Ray task, one CPU, per arm",
     "params": "a table: spec parameter -> value or list of values (`fplc train -P`)",
     "hyperparameters": "a table: hyperparameter -> value or list of values (`fplc train --set`)",
 }
@@ -94,6 +98,7 @@ class Trial:
     threshold: float | None = None
     stop_at_threshold: bool = False
     evaluator: str = "trainer"  # fplc.sweep.evaluation.EVALUATORS
+    batch_seeds: bool = False  # run with the arm's other seeds as one batched job (fplc.sweep.trial.run_batch)
 
     @property
     def is_baseline(self) -> bool:
@@ -107,11 +112,11 @@ class Trial:
         return cls(**data)
 
     def definition(self) -> dict:
-        """What makes a trial the same trial on resume: its budget may grow, and its threshold and whether it stops
-        there may change (a trial that stopped at its threshold continues from its checkpoint when the sweep no
+        """What makes a trial the same trial on resume: its budget may grow, its threshold and whether it stops
+        there may change, and so may whether it trains batched with its arm's other seeds (a trial that stopped at its threshold continues from its checkpoint when the sweep no
         longer stops there)."""
         data = self.to_dict()
-        for key in ("steps", "threshold", "stop_at_threshold"):
+        for key in ("steps", "threshold", "stop_at_threshold", "batch_seeds"):  # a seed batched or not: one run
             data.pop(key)
         return data
 
@@ -350,6 +355,14 @@ def _trials(merged: dict, base: Path, source: str, path: Path, varying: set[str]
     if evaluator not in ("trainer", "gymnasium"):  # fplc.sweep.evaluation.EVALUATORS (this module needs no numpy)
         raise SweepError(f"{where(source, path, 'evaluator')}: `evaluator` must be \"trainer\" or \"gymnasium\", "
                          f"got {evaluator!r}")
+    batch = merged.get("batch_seeds", False)
+    if not isinstance(batch, bool):
+        raise SweepError(f"{where(source, path, 'batch_seeds')}: `batch_seeds` must be true or false")
+    if batch and any(learner != BATCHED_LEARNER for learner in learners):
+        others = ", ".join(sorted({learner for learner in learners if learner != BATCHED_LEARNER}))
+        raise SweepError(f"{where(source, path, 'batch_seeds')}: `batch_seeds` trains the {BATCHED_LEARNER} "
+                         f"learner only for now (this group's learner: {others}); set it in a [[group]] whose "
+                         f"learner is \"{BATCHED_LEARNER}\"")
     for learner in learners:
         if learner.startswith(SB3_PREFIX) and learner[len(SB3_PREFIX):] not in SB3_ALGOS:
             raise SweepError(f"{where(source, path, 'learner')}: unknown baseline {learner!r}; known: "
@@ -382,7 +395,7 @@ def _trials(merged: dict, base: Path, source: str, path: Path, varying: set[str]
         out.append(Trial(name=name, spec=str(spec_path), env=env, learner=learner, seed=seed, steps=steps,
                          eval_every=eval_every, checkpoint_every=checkpoint_every, no_fpl=no_fpl, arm=arm,
                          params=pv, hyperparameters=hp, threshold=threshold, stop_at_threshold=stop,
-                         evaluator=evaluator))
+                         evaluator=evaluator, batch_seeds=batch))
     return out
 
 

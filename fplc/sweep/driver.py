@@ -169,6 +169,15 @@ class _Events:
 def _ray_trial(trial_data: dict, folder: str, resume: bool, events) -> dict:
     """A Ray task: one trial, its events sent to the driver (a dead driver does not stop the trial)."""
     t = Trial.from_dict(trial_data)
+    report, should_stop = _channel(events)
+    node_id, host = trial_mod.node()
+    report({"trial": t.name, "event": "start", "node_id": node_id, "host": host})
+    return trial_mod.run(t, folder, resume, report, should_stop)
+
+
+def _channel(events):
+    """(report, should_stop) of a Ray task: events sent to the driver's `_Events` actor without waiting, and the
+    driver's stop request, polled."""
 
     def report(event: dict) -> None:
         try:
@@ -193,9 +202,37 @@ def _ray_trial(trial_data: dict, folder: str, resume: bool, events) -> dict:
         except Exception:  # noqa: BLE001 - no driver: nobody to stop for
             return False
 
+    return report, should_stop
+
+
+def _ray_batch(trials_data: list[dict], folders: list[str], resume: list[bool], events) -> list[dict]:
+    """A Ray task: one `batch_seeds` arm's trials as one batched job (`trial.run_batch`), events as `_ray_trial`."""
+    trials = [Trial.from_dict(data) for data in trials_data]
+    report, should_stop = _channel(events)
     node_id, host = trial_mod.node()
-    report({"trial": t.name, "event": "start", "node_id": node_id, "host": host})
-    return trial_mod.run(t, folder, resume, report, should_stop)
+    for t in trials:
+        report({"trial": t.name, "event": "start", "node_id": node_id, "host": host})
+    return trial_mod.run_batch(trials, folders, resume, report, should_stop)
+
+
+def jobs(planned: list[Planned]) -> list[list[Planned]]:
+    """The Ray tasks to run: one per trial, except that the trials of one `batch_seeds` arm (`trial.batch_key`)
+    are one task. Seed-major (an interrupted sweep has every arm's first seeds before any arm's later ones); a
+    batch goes where its first seed would."""
+    todo = sorted((p for p in planned if p.action != "done"), key=lambda p: p.trial.seed)
+    out: list[list[Planned]] = []
+    batches: dict[str, list[Planned]] = {}
+    for p in todo:
+        if p.trial.batch_seeds:
+            key = trial_mod.batch_key(p.trial)
+            if key in batches:
+                batches[key].append(p)
+                continue
+            batches[key] = [p]
+            out.append(batches[key])
+        else:
+            out.append([p])
+    return out
 
 
 def execute(planned: list[Planned], on_event: Callable[[str, dict], None], max_concurrent: int | None = None,
@@ -209,10 +246,10 @@ def execute(planned: list[Planned], on_event: Callable[[str, dict], None], max_c
 
     queue = ray.remote(num_cpus=0)(_Events).remote()
     remote = ray.remote(num_cpus=1, max_retries=0, scheduling_strategy="SPREAD")(_ray_trial)
+    remote_batch = ray.remote(num_cpus=1, max_retries=0, scheduling_strategy="SPREAD")(_ray_batch)
     results = {p.trial.name: trial_mod.read_state(p.folder) for p in planned if p.action == "done"}
-    # Seed-major: an interrupted sweep has every arm's first seeds before any arm's later ones.
-    todo = sorted((p for p in planned if p.action != "done"), key=lambda p: p.trial.seed)
-    running: dict = {}
+    todo = jobs(planned)
+    running: dict = {}  # a Ray task -> the trials it runs
 
     started: set[str] = set()
 
@@ -226,22 +263,34 @@ def execute(planned: list[Planned], on_event: Callable[[str, dict], None], max_c
     try:
         while todo or running:
             while todo and (not max_concurrent or len(running) < max_concurrent):
-                p = todo.pop(0)
-                p.folder.mkdir(parents=True, exist_ok=True)
-                running[remote.remote(p.trial.to_dict(), str(p.folder), p.action == "resume", queue)] = p
+                job = todo.pop(0)
+                for p in job:
+                    p.folder.mkdir(parents=True, exist_ok=True)
+                if len(job) == 1 and not job[0].trial.batch_seeds:
+                    p = job[0]
+                    ref = remote.remote(p.trial.to_dict(), str(p.folder), p.action == "resume", queue)
+                else:
+                    ref = remote_batch.remote([p.trial.to_dict() for p in job], [str(p.folder) for p in job],
+                                              [p.action == "resume" for p in job], queue)
+                running[ref] = job
             ready, _ = ray.wait(list(running), num_returns=1, timeout=poll)
             drain()
             for ref in ready:
-                p = running.pop(ref)
+                job = running.pop(ref)
                 try:
-                    state = ray.get(ref)
+                    states = ray.get(ref)
+                    states = [states] if isinstance(states, dict) else states
                 except ray.exceptions.RayError as error:  # the worker died (killed, out of memory, ...)
-                    state = trial_mod.read_state(p.folder) or {"trial": p.trial.to_dict()}
-                    state.update(status="failed", error=f"{type(error).__name__}: {str(error).splitlines()[0]}",
-                                 log=str(p.folder / trial_mod.LOG_FILE))
-                    trial_mod.write_state(p.folder, state)
-                results[p.trial.name] = state
-                on_event("end", state)
+                    states = []
+                    for p in job:
+                        state = trial_mod.read_state(p.folder) or {"trial": p.trial.to_dict()}
+                        state.update(status="failed", error=f"{type(error).__name__}: {str(error).splitlines()[0]}",
+                                     log=str(p.folder / trial_mod.LOG_FILE))
+                        trial_mod.write_state(p.folder, state)
+                        states.append(state)
+                for p, state in zip(job, states):
+                    results[p.trial.name] = state
+                    on_event("end", state)
         drain()
     except KeyboardInterrupt:
         # Ask the trials to stop: each ends at its next step with a checkpoint (within a few seconds), then
@@ -251,8 +300,8 @@ def execute(planned: list[Planned], on_event: Callable[[str, dict], None], max_c
             drain()
         except Exception:  # noqa: BLE001 - the actor is gone: cancel below
             pass
-        for ref, p in list(running.items()):  # not started yet: taken off Ray's queue, nothing to save
-            if p.trial.name not in started:
+        for ref, job in list(running.items()):  # not started yet: taken off Ray's queue, nothing to save
+            if not any(p.trial.name in started for p in job):
                 ray.cancel(ref)
                 running.pop(ref)
         deadline = time.monotonic() + 30
@@ -265,7 +314,7 @@ def execute(planned: list[Planned], on_event: Callable[[str, dict], None], max_c
                 running.pop(ref)
         for ref in running:
             ray.cancel(ref, force=True)
-        for p in running.values():  # the ones that did not answer in time: ray.shutdown ends them
+        for p in [p for job in running.values() for p in job]:  # did not answer in time: ray.shutdown ends them
             state = trial_mod.read_state(p.folder)
             if state is not None and state.get("status") == "running":
                 state["status"] = "interrupted"
