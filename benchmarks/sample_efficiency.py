@@ -107,6 +107,10 @@ BASELINE_VARIANTS: dict[str, str] = {f"{algo}-ls1k": algo for algo in ("sac", "t
 NARROW_CROSSQ = {"crossq-q256": dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))}
 BASELINE_VARIANTS.update({name: "crossq" for name in NARROW_CROSSQ})
 ALL_ALGOS = ALGOS + tuple(v for v in BPG_VARIANTS if v not in ALGOS) + tuple(BASELINE_VARIANTS)
+# Where the committed benchmark (benchmarks/sweeps/sample_efficiency.toml) runs BPG on 10 seeds, as one batched
+# job per arm (the sweep's batch_seeds): the paper's seed count, affordable because one stacked update serves all.
+TEN_SEED_ENVS = ("Pendulum-v1", "LunarLanderContinuous-v3")
+TEN_SEEDS = "0-9"
 # The issue's budgets (env steps per run) when --steps is not given.
 DEFAULT_STEPS = {"Pendulum-v1": 20_000, "LunarLanderContinuous-v3": 60_000, "Hopper-v5": 60_000, "Reacher-v5": 30_000}
 

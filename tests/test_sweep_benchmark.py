@@ -36,8 +36,12 @@ def test_the_committed_sweep_file_is_the_builders_output():
 def test_its_trials_are_the_harness_runs():
     h = builder.harness()
     trials = read(SWEEP).trials
-    assert len(trials) == len(h.ENVS) * len(builder.DEFAULT_ALGOS) * 5
+    assert len(trials) == len(h.ENVS) * len(builder.DEFAULT_ALGOS) * 5 + 5 * len(h.TEN_SEED_ENVS)
     by_name = {t.name: t for t in trials}
+    for env in h.TEN_SEED_ENVS:  # BPG's 10 seeds there, one batched job
+        bpg = [t for t in trials if t.env == env and t.arm == "bpg"]
+        assert sorted(t.seed for t in bpg) == list(range(10)) and all(t.batch_seeds for t in bpg)
+    assert not any(t.batch_seeds for t in trials if t.arm != "bpg")
     for env in h.ENVS:
         for algo in builder.DEFAULT_ALGOS:
             key = h.RunKey(env, algo, 3)

@@ -98,13 +98,16 @@ def groups(h, envs, algos, steps: int | None = None) -> list[dict]:
     return out
 
 
-def build(envs=None, algos=None, seeds: str = "0-4", name: str = "sample-efficiency", folder: Path = OUT.parent,
+def build(envs=None, algos=None, seeds: str | None = None, name: str = "sample-efficiency", folder: Path = OUT.parent,
           steps: int | None = None, eval_every: int = 1000, eval_episodes: int = 10,
           stop_at_threshold: bool = True, batch_seeds: bool = False) -> str:
     """The sweep file's text, its spec paths relative to `folder` (where it will be written); `steps` replaces
     the per-env budgets (`DEFAULT_STEPS`); `batch_seeds` trains each BPG arm's seeds as one batched job (the
-    sweep's `batch_seeds`; the other learners' trials stay one per seed)."""
+    sweep's `batch_seeds`; the other learners' trials stay one per seed). `seeds` None is the committed
+    benchmark: seeds 0-4, and BPG on `TEN_SEED_ENVS` on seeds 0-9 as one batched job."""
     h = harness()
+    committed = seeds is None
+    seeds = "0-4" if committed else seeds
     envs = list(envs or h.ENVS)
     algos = list(algos or DEFAULT_ALGOS)
     unknown = [a for a in algos if a not in h.ALL_ALGOS] + [e for e in envs if e not in h.ENVS]
@@ -120,7 +123,10 @@ def build(envs=None, algos=None, seeds: str = "0-4", name: str = "sample-efficie
              "[hyperparameters]", f"eval_episodes = {toml_value(eval_episodes)}", ""]
     for group in groups(h, envs, algos, steps):  # paths in a sweep file are relative to the file
         group["spec"] = os.path.relpath(ROOT / group["spec"], Path(folder).resolve())
-        if batch_seeds and group["learner"] == "bpg":
+        if committed and group["label"] == "bpg" and group["env"] in h.TEN_SEED_ENVS:
+            group["seeds"] = h.TEN_SEEDS
+            group["batch_seeds"] = True
+        elif batch_seeds and group["learner"] == "bpg":
             group["batch_seeds"] = True
         lines.append("[[group]]")
         hyper = group.pop("hyperparameters", None)
@@ -135,7 +141,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", help="comma-separated env ids (default: all of the harness's)")
     parser.add_argument("--algos", help=f"comma-separated (default: {','.join(DEFAULT_ALGOS)})")
-    parser.add_argument("--seeds", default="0-4")
+    parser.add_argument("--seeds", default=None, help="default: the committed benchmark's (0-4; BPG on Pendulum "
+                        "and the lander 0-9, batched)")
     parser.add_argument("--name", default="sample-efficiency")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
