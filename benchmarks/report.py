@@ -68,12 +68,13 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "bpg-utd2": "BPG, 2 updates per step, 200 warm-up", "bpg-utd4": "BPG, 4 updates per step, 200 warm-up",
               "crossq-q256": "CrossQ, 256-wide critics, 1k warm-up",
               "fpl-crossq-zoo": "FPL-CrossQ, policy delay 2, 200 warm-up (the zoo's CrossQ Pendulum settings)",
-              "fpl-td3-qscale": "FPL-TD3, Q-scale critic", "fpl-sac-qscale": "FPL-SAC, Q-scale critic"}
+              "fpl-td3-qscale": "FPL-TD3, Q-scale critic", "fpl-sac-qscale": "FPL-SAC, Q-scale critic",
+              "fpl-crossq-alive": "FPL-CrossQ, benchmarks/specs/hopper_alive.fpl"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
                   "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
                   "bpg-matched", "bpg-matched-ddpgnets", "fpl-td3", "fpl-td3-nofpl", "fpl-sac", "fpl-sac-nofpl",
                   "fpl-crossq", "fpl-crossq-nofpl", "fpl-td3-start200", "fpl-sac-start200", "fpl-td3-linear",
-                  "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale")
+                  "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale", "fpl-crossq-alive")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {

@@ -93,6 +93,8 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # Is it the sigmoid head? The FPL objective with the --no-fpl arm's linear head (the compiled utility clips FQ
     # into [0, 1] itself, with a straight-through gradient).
     "fpl-td3-linear": {"algo": "fpl-td3", "critic_head": "linear"},
+    # Hopper: the shipped spec plus an emphasised `alive` objective (benchmarks/specs/hopper_alive.fpl says why)
+    "fpl-crossq-alive": {"algo": "fpl-crossq", "spec": "benchmarks/specs/hopper_alive.fpl"},
 }
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
