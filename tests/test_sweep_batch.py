@@ -140,3 +140,20 @@ def test_a_batched_sweep_runs_on_ray(tmp_path):
         result = json.loads((tmp_path / "sweeps" / "small" / f"Pendulum-v1__bpg__s{seed}" / "result.json")
                             .read_text())
         assert result["status"] == "done" and result["batch"]["seeds"] == [0, 1]
+
+
+def test_a_seed_that_stops_early_keeps_its_own_wall_time(tmp_path):
+    """A batch where one seed reaches its threshold at the first evaluation and the other never does: the first
+    stops there (its curve ends, its trial is complete) while the other trains on, and each records the wall
+    time until its own end."""
+    sweep = read(small(tmp_path, seeds="[0, 1]", steps="600", eval_every="100", batch_seeds="true",
+                       stop_at_threshold="true", threshold="-1e9"))
+    planned = driver.plan(sweep, tmp_path / "out", resume=False)
+    from fplc.sweep.config import Trial
+
+    trials = [planned[0].trial, Trial(**{**planned[1].trial.to_dict(), "threshold": 1e9})]  # one never gets there
+    states = trial_mod.run_batch(trials, [p.folder for p in planned])
+    assert [(s["status"], s["stopped_at"], s["step"]) for s in states] == [("done", 100, 600), ("done", None, 600)]
+    first, second = (json.loads((p.folder / "result.json").read_text()) for p in planned)
+    assert [e["step"] for e in first["evals"]] == [100] and [e["step"] for e in second["evals"]][-1] == 600
+    assert first["wall_s"] < second["wall_s"] and states[0]["wall_s"] < states[1]["wall_s"]

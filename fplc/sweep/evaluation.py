@@ -172,10 +172,12 @@ class Record:
         self.data["evals"] = [e for e in self.data["evals"] if int(e["step"]) < evaluation["step"]] + [evaluation]
         self.write()
 
-    def write(self, status: str | None = None) -> None:
+    def write(self, status: str | None = None, until: float | None = None) -> None:
+        """Rewrite result.json; `until` (a `time.monotonic()` reading) ends the trial's clock there rather than
+        now (a seed of a batch that stopped before the batch did)."""
         if status is not None:
             self.data["status"] = status
-        wall = time.monotonic() - self.started
+        wall = (time.monotonic() if until is None else until) - self.started
         self.data["wall_s"] = round(self.previous_wall + wall, 1)
         self.data["train_s"] = round(self.previous_train + wall - self.eval_s, 1)
         self.data["threshold_step"] = first_crossing(self.data["evals"], self.trial.threshold)

@@ -116,6 +116,8 @@ class Book:
                       "error": None, "stopped_at": None}
         write_state(self.dir, self.state)
         self.started = time.perf_counter()
+        self.ended_at: tuple[float, float] | None = None  # (perf_counter, monotonic) where a seed of a batch
+        # ended before the batch did
         self.record = evaluation.Record(trial, self.dir, int(trial.hyperparameters.get("eval_episodes", 10)))
 
     def on_eval(self, step: int, values: dict, row: dict | None = None, seconds: float = 0.0) -> bool:
@@ -150,11 +152,12 @@ class Book:
     def close(self) -> dict:
         """The trial's end, printed to its log (the caller's stdout) and written to trial.json and result.json."""
         state = self.state
-        state["wall_s"] = round(self.previous.get("wall_s", 0.0) + time.perf_counter() - self.started, 1)
+        end, until = self.ended_at if self.ended_at is not None else (time.perf_counter(), None)
+        state["wall_s"] = round(self.previous.get("wall_s", 0.0) + end - self.started, 1)
         state["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         print(f"--- {state['finished']} {self.trial.name} {state['status']}" +
               (f": {state['error']}" if state["error"] else ""))
-        self.record.write(state["status"])
+        self.record.write(state["status"], until)
         write_state(self.dir, state)
         return state
 
@@ -276,6 +279,8 @@ def _run_group(group: list["FplcRun"], stop: Stop) -> None:
 
     def callback(index: int, trainer) -> bool:
         go_on = group[index].evaluated_if_new()
+        if not go_on:  # this seed ends here: its wall time is the batch's until now
+            group[index].book.ended_at = (time.perf_counter(), time.monotonic())
         if stop():
             batch.request_stop()
         return go_on
