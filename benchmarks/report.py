@@ -42,7 +42,8 @@ ALGO_ORDER = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "sac", "tqc", "crossq",
 # The issue "Learners that win": the fplc learners against the baselines at their best (zoo settings or the
 # small-budget variant, whichever is faster per env), and each fplc core against its own --no-fpl arm.
 FPLC_LEARNERS = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "fpl-td3-start200", "fpl-sac-start200", "fpl-td3-linear",
-                 "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale")
+                 "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale", "bpg-utd4-tau97",
+                 "bpg-utd4-lr1e3")
 BASELINES = ("sac", "tqc", "crossq", "ddpg", "sac-ls1k", "tqc-ls1k", "crossq-ls1k", "ddpg-ls1k", "crossq-q256")
 NOFPL_ARM = {"bpg": "bpg-nofpl", "fpl-td3": "fpl-td3-nofpl", "fpl-sac": "fpl-sac-nofpl",
              "fpl-crossq": "fpl-crossq-nofpl"}
@@ -69,12 +70,15 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "crossq-q256": "CrossQ, 256-wide critics, 1k warm-up",
               "fpl-crossq-zoo": "FPL-CrossQ, policy delay 2, 200 warm-up (the zoo's CrossQ Pendulum settings)",
               "fpl-td3-qscale": "FPL-TD3, Q-scale critic", "fpl-sac-qscale": "FPL-SAC, Q-scale critic",
-              "fpl-crossq-alive": "FPL-CrossQ, benchmarks/specs/hopper_alive.fpl"}
+              "fpl-crossq-alive": "FPL-CrossQ, benchmarks/specs/hopper_alive.fpl",
+              "bpg-utd4-tau97": "BPG, 4 updates per step, 200 warm-up, polyak 0.97",
+              "bpg-utd4-lr1e3": "BPG, 4 updates per step, 200 warm-up, learning rates 1e-3"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
                   "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
                   "bpg-matched", "bpg-matched-ddpgnets", "fpl-td3", "fpl-td3-nofpl", "fpl-sac", "fpl-sac-nofpl",
                   "fpl-crossq", "fpl-crossq-nofpl", "fpl-td3-start200", "fpl-sac-start200", "fpl-td3-linear",
-                  "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale", "fpl-crossq-alive")
+                  "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale", "fpl-crossq-alive",
+                  "bpg-utd4-tau97", "bpg-utd4-lr1e3")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {

@@ -63,6 +63,11 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # updates cheap, so 2 or 4 updates per step cost little CPU against the baselines' wide nets at 1.
     "bpg-utd2": {"learning_starts": 200, "updates_per_step": 2},
     "bpg-utd4": {"learning_starts": 200, "updates_per_step": 4},
+    # Half of bpg-utd4's Pendulum seeds reach -170 at the first possible evaluation (2k); the others sit at
+    # about -200 for thousands of steps. At 4 updates per env step the authors' Pendulum targets (polyak 0.9)
+    # and learning rates (3e-3) move 4x as fast per env step: slower targets, or smaller steps.
+    "bpg-utd4-tau97": {"learning_starts": 200, "updates_per_step": 4, "polyak": 0.97},
+    "bpg-utd4-lr1e3": {"learning_starts": 200, "updates_per_step": 4, "actor_lr": 1e-3, "critic_lr": 1e-3},
     # Reacher: is the gap to DDPG the authors' small actor and fast learning rates? The zoo DDPG's network sizes
     # and learning rate, with the env's reward (no FPL), with the shipped spec and with the experimental ones.
     "bpg-nofpl-ddpgnets": {"no_fpl": True, **_DDPG_NETS},
