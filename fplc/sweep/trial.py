@@ -261,6 +261,12 @@ def run_batch(trials: list[Trial], trial_dirs: list[str | Path], resume: list[bo
                 continue
             try:
                 _run_group(group, stop)
+            except KeyboardInterrupt:  # ray.cancel: the last checkpoints stand; --resume continues from them
+                for r in group:
+                    r.trainer.close()
+                    r.book.ended("interrupted", True)
+                print("interrupted: resume continues from each seed's last checkpoint")
+                stop.requested = True  # the groups not started yet stay where their checkpoints left them
             except BaseException as error:  # noqa: BLE001 - a crash fails the group's trials; the sweep goes on
                 for r in group:
                     r.trainer.close()
