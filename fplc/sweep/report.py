@@ -328,7 +328,11 @@ def plot(runs: list[Run], table: list[Summary], path: Path) -> bool:
         ax.set_title(env)
         ax.set_xlabel("env steps")
         ax.set_ylabel("eval return (median, IQR band)")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:  # every run stopped at its threshold: no curve to name
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.8, "every run stopped at its threshold:\nno full-budget curve", ha="center",
+                    va="center", transform=ax.transAxes, fontsize=8, color="grey")
     fig.tight_layout()
     atomic_save(path, lambda handle: fig.savefig(handle, format="png", dpi=110))
     plt.close(fig)
