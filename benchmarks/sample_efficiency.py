@@ -98,6 +98,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # Is it the sigmoid head? The FPL objective with the --no-fpl arm's linear head (the compiled utility clips FQ
     # into [0, 1] itself, with a straight-through gradient).
     "fpl-td3-linear": {"algo": "fpl-td3", "critic_head": "linear"},
+    # Pendulum with torque priced quadratically, as the env's reward does (benchmarks/specs/pendulum_quadratic.fpl)
+    "fpl-td3-quad": {"algo": "fpl-td3", "spec": "benchmarks/specs/pendulum_quadratic.fpl"},
+    "bpg-utd4-quad": {"spec": "benchmarks/specs/pendulum_quadratic.fpl", "learning_starts": 200,
+                      "updates_per_step": 4},
     # Hopper: the shipped spec plus an emphasised `alive` objective (benchmarks/specs/hopper_alive.fpl says why)
     "fpl-crossq-alive": {"algo": "fpl-crossq", "spec": "benchmarks/specs/hopper_alive.fpl"},
 }
