@@ -221,12 +221,20 @@ def utility_at_common_step(run: dict, other: dict) -> tuple[int, float, float] |
     return step, float(a[step]), float(b[step])
 
 
+def ran_full_budget(run: dict) -> bool:
+    """Finished its budget (not stopped at a threshold), so its last evaluation is at `steps`."""
+    return run.get("status") == "done" and run.get("stopped_at") is None and bool(run.get("evals")) and \
+        int(run["evals"][-1]["step"]) >= int(run.get("steps") or 0)
+
+
 def nofpl_rows(runs: list[dict], env: str) -> list[dict]:
     """Per fplc learner: the spec's utility of FPL and of its --no-fpl arm, seed by seed at the last step both
-    evaluated (a stopped-at-threshold run ends early, so final values would compare different budgets)."""
+    evaluated. Where some seeds have both arms run to the same full budget, only those pairs are compared (at
+    that budget: "full"); otherwise every pair, at the earlier of the two stops ("stopped"), which compares the
+    arms at whatever point the faster one reached the threshold — a speed contest, not final utilities."""
     rows = []
     for algo, arm in NOFPL_ARM.items():
-        pairs = []
+        pairs, full = [], []
         for r in runs:
             if r["env"] != env or r["algo"] != algo or r.get("status") != "done":
                 continue
@@ -234,8 +242,12 @@ def nofpl_rows(runs: list[dict], env: str) -> list[dict]:
                      and o.get("status") == "done"]
             if match and (found := utility_at_common_step(r, match[0])):
                 pairs.append((r["seed"], *found))
+                if ran_full_budget(r) and ran_full_budget(match[0]) and r.get("steps") == match[0].get("steps"):
+                    full.append((r["seed"], *found))
+        if full:
+            pairs = full
         if pairs:
-            rows.append({"algo": algo, "pairs": pairs,
+            rows.append({"algo": algo, "pairs": pairs, "compared": "full" if full else "stopped",
                          "fpl": statistics.fmean(p[2] for p in pairs), "nofpl": statistics.fmean(p[3] for p in pairs),
                          "wins": sum(p[2] > p[3] for p in pairs)})
     return rows
@@ -534,11 +546,18 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
         lines += ["", "## Each core with and without FPL: the spec's utility", "",
                   "The spec's utility of the deterministic policy (the trainer's evaluator) for each fplc core and "
                   "its `--no-fpl` arm (the env's scalar reward through the same core), seed by seed at the last "
-                  "evaluation step both runs reached.", "",
-                  "| env | core | seeds | utility with FPL | utility --no-fpl | FPL higher on |",
-                  "|---|---|---|---|---|---|"]
+                  "evaluation step both runs reached. Where seeds have both arms run to the same budget without "
+                  "stopping at the threshold, only those are compared, at that budget (*compared at*: the "
+                  "steps); otherwise every pair at the earlier of the two stops (*at the first stop*), which "
+                  "compares the arms wherever the faster one reached the threshold: a speed contest, not the "
+                  "utility each arm ends with.", "",
+                  "| env | core | seeds | compared at | utility with FPL | utility --no-fpl | FPL higher on |",
+                  "|---|---|---|---|---|---|---|"]
         for env, row in nofpl:
-            lines.append(f"| {env} | {ALGO_LABEL.get(row['algo'], row['algo'])} | {len(row['pairs'])} "
+            steps = sorted({p[1] for p in row["pairs"]})
+            at = (f"{format_steps(steps[0], steps[0])}" if len(steps) == 1 else "several budgets") \
+                if row["compared"] == "full" else "the first stop"
+            lines.append(f"| {env} | {ALGO_LABEL.get(row['algo'], row['algo'])} | {len(row['pairs'])} | {at} "
                          f"| {row['fpl']:.3f} | {row['nofpl']:.3f} | {row['wins']}/{len(row['pairs'])} |")
     lines += components_table(runs, envs)
     unfinished = [r for r in runs if r.get("status") != "done"]

@@ -290,3 +290,20 @@ def test_the_median_interval_is_the_shared_bootstrap_and_reaches_failures():
     low, high = report.median_interval([1000, None, None, 2000, None], 3000, reps=500)
     assert low <= 2000 and math.isinf(high)  # most runs fail: the interval reaches "> budget"
     assert report.median_with_failures([1000, None]) == math.inf
+
+
+def test_fpl_against_nofpl_compares_full_budget_pairs_when_there_are_any():
+    def with_utility(r, utilities, stopped_at=None):
+        for e, u in zip(r["evals"], utilities):
+            e["utility"] = u
+        r["stopped_at"] = stopped_at
+        return r
+
+    early = [with_utility(run(algo="fpl-td3", seed=0, means=(-900, -160), steps=5000), (0.3, 0.5), 2000),
+             with_utility(run(algo="fpl-td3-nofpl", seed=0, means=(-160,), steps=5000), (0.7,), 1000)]
+    [row] = report.nofpl_rows(early, "Pendulum-v1")
+    assert row["compared"] == "stopped" and row["pairs"] == [(0, 1000, 0.3, 0.7)]  # at the first stop
+    full = [with_utility(run(algo="fpl-td3", seed=1, means=(-900, -160, -150)), (0.3, 0.8, 0.9)),
+            with_utility(run(algo="fpl-td3-nofpl", seed=1, means=(-160, -150, -140)), (0.7, 0.8, 0.85))]
+    [row] = report.nofpl_rows(early + full, "Pendulum-v1")
+    assert row["compared"] == "full" and row["pairs"] == [(1, 3000, 0.9, 0.85)] and row["wins"] == 1
