@@ -98,6 +98,8 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # Is it the sigmoid head? The FPL objective with the --no-fpl arm's linear head (the compiled utility clips FQ
     # into [0, 1] itself, with a straight-through gradient).
     "fpl-td3-linear": {"algo": "fpl-td3", "critic_head": "linear"},
+    # FPL-TD3 without the observed-value loss L_FV (alpha_FV = 0): is it what slows the FPL arm against --no-fpl?
+    "fpl-td3-afv0": {"algo": "fpl-td3", "alpha_fv": 0.0},
     # Pendulum with torque priced quadratically, as the env's reward does (benchmarks/specs/pendulum_quadratic.fpl)
     "fpl-td3-quad": {"algo": "fpl-td3", "spec": "benchmarks/specs/pendulum_quadratic.fpl"},
     "bpg-utd4-quad": {"spec": "benchmarks/specs/pendulum_quadratic.fpl", "learning_starts": 200,
