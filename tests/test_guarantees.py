@@ -239,3 +239,90 @@ def test_jax_without_float64_computes_in_float32_with_the_wider_margin():
     assert dtype == "float32"
     assert (np.array(low) <= at["min"]).all() and (np.array(high) >= at["max"]).all()
     assert np.allclose(low, at["min"], atol=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------- further rounds
+# A non-exact plan runs plan.ROUNDS rounds of the fixpoint; with ROUNDS = 1 it is the single round it used to be.
+ROUND_LEVELS = np.array([0.0, 1e-300, 1e-3, 0.3, 0.5, 0.7, 0.9, 1.0 - 1e-16, 1.0])
+
+
+def _with_rounds(rounds, make):
+    from fplc.bounds import plan
+
+    shipped = plan.ROUNDS
+    plan.ROUNDS = rounds
+    try:
+        return make()
+    finally:
+        plan.ROUNDS = shipped
+
+
+def _one_round(text, backend="numpy"):
+    from fplc.backends import compile_spec
+
+    return _with_rounds(1, lambda: compile_spec(fplc.loads(text), backend))
+
+
+def test_exact_plans_are_unchanged_and_round_one_comes_first():
+    from fplc.bounds import plan
+
+    assert plan.ROUNDS > 1
+    for path in SHIPPED:
+        spec = fplc.load(path)
+        once = _with_rounds(1, lambda: guarantee_plan(spec))
+        more = guarantee_plan(spec)
+        if more.exact:
+            assert more == once, path  # the very same steps: nothing changes for an exact plan
+        else:
+            assert more.steps[:len(once.steps)] == once.steps and len(more.steps) > len(once.steps), path
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(specs(max_leaves=3), st.lists(st.floats(1e-3, 1.0), min_size=1, max_size=3))
+@example("fulfillment a, b\nutility = a ∧ ¬a ∧ b", [0.3, 0.5])
+@example("fulfillment f0\nutility = ¬((¬(f0)) ∨^-inf ([f0]_0.1))", [1.0])
+def test_further_rounds_are_sound_and_at_least_as_strong_as_one(text, levels):
+    spec = fplc.loads(text)
+    if guarantee_plan(spec).exact:
+        return  # nothing to compare: an exact plan is one round (test_exact_plans_are_unchanged_...)
+    levels = np.concatenate([ROUND_LEVELS, levels])
+    g, once = spec.compile("numpy").guarantees(levels), _one_round(text).guarantees(levels)
+    assert np.isfinite(g["min"]).all() and np.isfinite(g["max"]).all()
+    assert (g["min"] >= once["min"]).all() and (g["max"] <= once["max"]).all()
+    # Sound against spec.bound (never more than it, beyond the rounding margin), and empty only where it says
+    # infeasible: _compare checks both at every level it can ask spec.bound about (0 < y ≤ 1).
+    inside = levels > 0.0
+    _compare(spec, {k: v[inside] for k, v in g.items()}, levels[inside])
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(specs(max_leaves=3))
+@example("fulfillment a, b\nutility = a ∧ ¬a ∧ b")
+@example("fulfillment a, b\nlet part = a ∨^-2 ¬b\nutility = (part ∧^-inf [a]_-0.5) ∨^0 ¬(part^0.5)")
+def test_further_rounds_have_finite_gradients_and_agree_across_backends(text):
+    torch = pytest.importorskip("torch")
+    spec = fplc.loads(text)
+    if guarantee_plan(spec).exact:
+        return
+    levels = np.concatenate([ROUND_LEVELS, [1.5]])
+    want = spec.compile("numpy").guarantees(levels)
+    t = torch.tensor(levels, requires_grad=True)
+    g = spec.compile("torch").guarantees(t)
+    (g["min"].sum() + g["max"].sum()).backward()
+    assert np.isfinite(t.grad.numpy()).all(), t.grad
+    for key in ("min", "max"):
+        assert np.allclose(g[key].detach().numpy(), want[key], rtol=0, atol=1e-12), key
+
+
+def test_both_ways_gets_the_fixpoints_bound():
+    spec = fplc.load("docs/examples/both_ways.fpl")
+    u = 0.5
+    b = spec.compile("numpy").guarantees(np.array([u]))["min"][0, 1]
+    once = _one_round(spec.source)
+    assert abs(once.guarantees(np.array([u]))["min"][0, 1] - 0.125) < 1e-9  # one round: b ≥ y³
+    # The fixpoint of the rules: a ∈ [l, 1 − l] with l(1 − l) = y³, so b ≥ y³/(1 − l)² = 0.171573 at y = 0.5;
+    # plan.ROUNDS = 4 rounds give b ≥ 0.1713266 (measured). The rest of the way to spec.bound's 0.4996 (= 4y³,
+    # the largest a(1 − a) being 1/4) is the branch and bound's, which sees that a is one number.
+    limit = u**3 / (1 - (1 - math.sqrt(1 - 4 * u**3)) / 2) ** 2
+    assert 0.1713 <= b <= limit
+    assert b <= spec.bound(u)["b"].min

@@ -4,7 +4,8 @@
     g["min"], g["max"]                         # (..., n) in LEAVES order: what `utility ≥ u` implies per leaf
 
 The plan (`fplc.bounds.plan`) is the propagation rules of `spec.bound(y)` as straight-line code over a batch of
-levels; this module only spells its dozen operations in each library. The function is vectorised and
+levels (for a non-exact plan, several rounds of them, with interval evaluation of the nodes between); this module
+only spells its operations in each library. The function is vectorised and
 differentiable (every `where` picks between branches that are both finite, so no NaN reaches a gradient), and it
 rounds outwards: a lower bound is lowered, an upper bound raised, by the plan's margin, and a float32 result is
 rounded down (a lower bound) or up (an upper one) from the float64 it was computed in.
@@ -121,6 +122,67 @@ def _g_root(T, k):
 
 def _g_step(T):
     return {where}(T > 0.0, 1.0, 0.0) + 0.0 * T
+
+
+def _g_emph(T, k):
+    pos = T > 0.0
+    return {where}(pos, {where}(pos, T, 1.0) ** k, 0.0)
+
+
+def _g_safe_logs(S):
+    """The siblings' logs, each of a sibling at 0 taken as 0, and whether one is at 0 (or below)."""
+    m = S[0]
+    for s in S[1:]:
+        m = {min_m_s}
+    zero = m <= 0.0
+    return [{log}({where}(s > 0.0, s, 1.0)) for s in S], zero
+
+
+def _g_geo_dyn(T, S, least, n, C):
+    logs, zero = _g_safe_logs(S)
+    pos = T > 0.0
+    x = n * {log}({where}(pos, T, 1.0)) - C
+    for a in logs:
+        x = x - a
+    t = {where}(pos, {exp}({ceil_x}), 0.0)
+    return {where}(zero, _g_step(T) if least else 1.0 + 0.0 * T, t)
+
+
+def _g_pow_dyn(T, S, least, p, n, rest):
+    logs, zero = _g_safe_logs(S)
+    pos = T > 0.0
+    a0 = p * {log}({where}(pos, T, 1.0))
+    exps = [p * a for a in logs]
+    top = {floor_rest}
+    for e in exps:
+        top = {max_top_e}
+    inner = n * {exp}(a0 - top) - {exp}(rest - top)
+    for e in exps:
+        inner = inner - {exp}(e - top)
+    ok = inner > 0.0
+    t = {exp}({ceil_zero})
+    t = {where}(pos, {where}(ok, t, 1.0), 0.0)
+    return {where}(zero, _g_step(T) if least else 1.0 + 0.0 * T, t)
+
+
+def _g_mean(X, p, n, log_n, C):
+    """M_p (p = 0 or p < 0) of the arrays X and of constant operands whose logs sum to C (p = 0) or whose p·log
+    has log-sum-exp C (p < 0), n operands in all: 0 if one is 0, else in log space (no power overflows)."""
+    logs, zero = _g_safe_logs(X)
+    if p == 0.0:
+        x = C
+        for a in logs:
+            x = x + a
+        return {where}(zero, 0.0, {exp}({ceil_mean0}))
+    exps = [p * a for a in logs]
+    top = exps[0]
+    for e in exps[1:]:
+        top = {max_top_e}
+    top = {floor_top_C}
+    total = {exp}(C - top)
+    for e in exps:
+        total = total + {exp}(e - top)
+    return {where}(zero, 0.0, {exp}({ceil_meanp}))
 '''
 
 
@@ -133,6 +195,11 @@ def prelude(target: str, rounding: float) -> str:
         floor_rest=s["floor"].format("a0", "rest"),
         ceil_zero=s["ceil_at"].format("(top + " + s["log"] + "(" + s["where"] + "(ok, inner, 1.0))) / p", "0.0"),
         ceil_x=s["ceil_at"].format("x", "0.0"),
+        min_m_s=s["minimum"].format("m", "s"),
+        max_top_e=s["maximum"].format("top", "e"),
+        floor_top_C=s["floor"].format("top", "C"),
+        ceil_mean0=s["ceil_at"].format("x / n", "0.0"),
+        ceil_meanp=s["ceil_at"].format("(top + " + s["log"] + "(total) - log_n) / p", "0.0"),
     )
     begin = _BEGIN[target].format(rounding=rounding, margin=MARGIN, margin32=MARGIN_FLOAT32)
     return begin + "\n\n" + ops
@@ -158,6 +225,14 @@ _EXPRESSIONS = {
     "skip_above": lambda a, P, s: f"{s['where']}({a[0]} < {P[0]}, {a[0]}, 1.0)",
     "max": lambda a, P, s: _fold(s["maximum"], a),
     "min": lambda a, P, s: _fold(s["minimum"], a),
+    "least_min_dyn": lambda a, P, s: f"{s['where']}({a[0]} <= {s['ceil_at'].format(_fold(s['minimum'], a[1:]), P[0])}, {a[0]}, 1.0)",
+    "greatest_min_dyn": lambda a, P, s: f"{s['where']}({a[0]} < {s['ceil_at'].format(_fold(s['minimum'], a[1:]), P[0])}, {a[0]}, 1.0)",
+    "geo_dyn": lambda a, P, s: f"_g_geo_dyn({a[0]}, [{', '.join(a[1:])}], {P[0]}, {P[1]}, {P[2]})",
+    "pow_dyn": lambda a, P, s: f"_g_pow_dyn({a[0]}, [{', '.join(a[1:])}], {P[0]}, {P[1]}, {P[2]}, {P[3]})",
+    "mean": lambda a, P, s: (s["ceil_at"].format(_fold(s["minimum"], a), P[3]) if P[0] == _literal(-math.inf)
+                             else f"_g_mean([{', '.join(a)}], {P[0]}, {P[1]}, {P[2]}, {P[3]})"),
+    "offset": lambda a, P, s: f"({a[0]} + {P[0]}) / {P[1]}",
+    "emph": lambda a, P, s: f"_g_emph({a[0]}, {P[0]})",
 }
 
 OPERATIONS = frozenset(_EXPRESSIONS)  # the plan operations this renderer writes code for
@@ -185,8 +260,9 @@ def guarantees_source(spec, target: str, plan: GuaranteePlan | None = None) -> l
     s = _SPELLING[target]
     begin = prelude(target, plan.rounding)
     how = ("Exact: the numbers of spec.bound(u), rounded outwards." if plan.exact else
-           "A leaf is used both under ¬ and not, or reached twice: the propagation rules' first round, sound\n"
-           "    but possibly weaker than spec.bound(u).")
+           "A leaf is used both under ¬ and not, or reached twice: the first rounds of the propagation rules'\n"
+           "    fixpoint (the siblings' ranges evaluated over the previous round's bounds), sound but possibly\n"
+           "    weaker than spec.bound(u).")
     body = ["y, out, margin = _g_begin(u)"]
     body += [_line(step, s) for step in plan.steps]
     lows = [s["full"].format("y", "0.0") if v is None else s["floor"].format(f"{v} - margin", "0.0")
