@@ -133,7 +133,7 @@ def _geometric_mean(xs):
             product *= x
         else:
             product = product * x
-    mean = np.sqrt(product) if len(xs) == 2 else product ** (1.0 / len(xs))
+    mean = np.sqrt(product) if len(xs) == 2 else np.power(product, 1.0 / len(xs))
     return _repair(mean, ~(product >= _tiny(product)), xs, 0.0)
 
 
@@ -180,7 +180,7 @@ def _power(x, p):
         return 1.0 / x
     if p == -2.0:
         return 1.0 / (x * x)
-    return 1.0 / np.sqrt(x) if p == -0.5 else x**p
+    return 1.0 / np.sqrt(x) if p == -0.5 else np.power(x, p)
 
 
 def _root(v, p):
@@ -188,7 +188,7 @@ def _root(v, p):
         return 1.0 / v  # not n / total: the same rounding as the formula written out, (Σ x^p / n)^(1/p)
     if p == -2.0:
         return 1.0 / np.sqrt(v)
-    return (1.0 / v) ** 2 if p == -0.5 else v ** (1.0 / p)  # 1/v first: v·v can overflow where 1/v² does not
+    return np.square(1.0 / v) if p == -0.5 else np.power(v, 1.0 / p)  # 1/v first: v·v can overflow, 1/v² not
 
 
 def _scaled_mean(xs, p):
@@ -215,7 +215,10 @@ def _scaled_mean(xs, p):
 
 
 def _emph(u, k):
-    return u**k
+    # np.power, not `**`: on a numpy scalar (one row) `**` is Python's float pow, which differs from numpy's
+    # array loop by an ulp in about 4 % of cases (an ulp that a geometric mean near 0 can blow up to 1e-8);
+    # np.power runs the same loop for one row and for a batch. The same for every power in this prelude.
+    return np.power(u, k)
 
 
 def _cap1(x):
