@@ -47,8 +47,8 @@ MARGIN_FLOAT32 = 2.0**-15
 # Rounds of the fixpoint a non-exact plan runs (the first is the one pass of an exact plan). Four, measured by
 # benchmarks/guarantee_rounds.py (80 random specs, 42 non-exact, 125 leaf bounds with a gap): of the one round's
 # gap to spec.bound the second round closes 0.250 on average, the third and fourth 0.013 more, every later round
-# under 0.001 (8 rounds: 0.264), while each round adds about as many steps as the first (evaluation 3.5x the
-# one round's at four, 6x at eight); what is left is the branch and bound's.
+# under 0.001 (8 rounds: 0.264), while each round adds about as many steps as the first (evaluation 3.3x the
+# one round's at four, 6.3x at eight); what is left is the branch and bound's.
 ROUNDS = 4
 # A mean with more operands than this (below which a leaf lies) keeps constant siblings in the further rounds.
 MAX_DYNAMIC_OPERANDS = 8
