@@ -128,9 +128,6 @@ def plan_formula(utility: ir.FormulaIR, leaves) -> GuaranteePlan:
     max_utility = min(1.0, Analysis(utility, leaves, {}, {}).maximise(box)[0])
 
     steps: list[Step] = []
-    lows: list[list[str]] = [[] for _ in graph.nodes]  # lower requirements passed to each node
-    highs: list[list[str]] = [[] for _ in graph.nodes]
-
     seen: dict[tuple, str] = {}  # equal steps (symmetric operands) are computed once
 
     def emit(op: str, args: tuple[str, ...], params: tuple[float, ...] = ()) -> str:
@@ -146,27 +143,15 @@ def plan_formula(utility: ir.FormulaIR, leaves) -> GuaranteePlan:
             return None
         return names[0] if len(names) == 1 else emit(op, tuple(names))
 
-    lows[graph.root].append("y")
-    requirement: dict[int, tuple[str | None, str | None]] = {}
-    for nid in reversed(graph.order):  # parents before children
-        if not has_leaf[nid]:
-            continue
-        L, H = combine(lows[nid], "max"), combine(highs[nid], "min")
-        requirement[nid] = (L, H)
-        node, kids = graph.nodes[nid], graph.children[nid]
-        if isinstance(node, ir.Leaf):
-            continue
+    def skip(nid: int, L: str | None, H: str | None) -> tuple[str | None, str | None]:
         # The analysis passes nothing down from a node whose requirement its operands' ranges already imply.
         if L is not None and H is None and lo[nid] > 0.0:
             L = emit("skip_below", (L,), (lo[nid],))
         if H is not None and L is None and hi[nid] < 1.0:
             H = emit("skip_above", (H,), (hi[nid],))
-        for kid, low, high in _operands(node, kids, L, H, lo.__getitem__, hi.__getitem__, emit, has_leaf):
-            if low is not None:
-                lows[kid].append(low)
-            if high is not None:
-                highs[kid].append(high)
+        return L, H
 
+    requirement = _requirements(graph, has_leaf, emit, combine, lambda nid: (lo.__getitem__, hi.__getitem__), skip)
     lower, upper = [], []
     for index in range(n_leaves):
         nid = graph.leaf_node.get(index)
@@ -177,6 +162,33 @@ def plan_formula(utility: ir.FormulaIR, leaves) -> GuaranteePlan:
         for _ in range(ROUNDS - 1):
             lower, upper = _further_round(graph, has_leaf, lo, hi, lower, upper, emit, combine)
     return GuaranteePlan(tuple(leaves), tuple(steps), tuple(lower), tuple(upper), max_utility, exact)
+
+
+def _requirements(graph, has_leaf, emit, combine, operand_ranges, skip=None) -> dict:
+    """The rules from the utility down, one pass: node id -> (lower, upper) requirement step names (None: none).
+    `operand_ranges(nid)` gives the (lo, hi) functions of an operand's range its inverses use; `skip(nid, L, H)`
+    may drop a requirement the node's range already implies."""
+    lows: list[list[str]] = [[] for _ in graph.nodes]  # lower requirements passed to each node
+    highs: list[list[str]] = [[] for _ in graph.nodes]
+    lows[graph.root].append("y")
+    requirement: dict[int, tuple[str | None, str | None]] = {}
+    for nid in reversed(graph.order):  # parents before children
+        if not has_leaf[nid]:
+            continue
+        L, H = combine(lows[nid], "max"), combine(highs[nid], "min")
+        requirement[nid] = (L, H)
+        node, kids = graph.nodes[nid], graph.children[nid]
+        if isinstance(node, ir.Leaf):
+            continue
+        if skip is not None:
+            L, H = skip(nid, L, H)
+        lo_of, hi_of = operand_ranges(nid)
+        for kid, low, high in _operands(node, kids, L, H, lo_of, hi_of, emit, has_leaf):
+            if low is not None:
+                lows[kid].append(low)
+            if high is not None:
+                highs[kid].append(high)
+    return requirement
 
 
 def _further_round(graph, has_leaf, lo, hi, lower, upper, emit, combine):
@@ -206,26 +218,10 @@ def _further_round(graph, has_leaf, lo, hi, lower, upper, emit, combine):
             return lo.__getitem__, hi.__getitem__
         return (lambda k: end(k, False)), (lambda k: end(k, True))
 
-    lows: list[list[str]] = [[] for _ in graph.nodes]
-    highs: list[list[str]] = [[] for _ in graph.nodes]
-    lows[graph.root].append("y")
-    requirement: dict[int, tuple[str | None, str | None]] = {}
-    for nid in reversed(graph.order):
-        if not has_leaf[nid]:
-            continue
-        L, H = combine(lows[nid], "max"), combine(highs[nid], "min")
-        requirement[nid] = (L, H)
-        node, kids = graph.nodes[nid], graph.children[nid]
-        if isinstance(node, ir.Leaf):
-            continue
-        # No skip here: a requirement the operands' ranges already imply passes down requirements each implied
-        # by its operand's range (the inverses are exact), so the leaves gain nothing from it, and lose nothing.
-        lo_of, hi_of = ranges(nid) if isinstance(node, ir.Mean) else (None, None)
-        for kid, low, high in _operands(node, kids, L, H, lo_of, hi_of, emit, has_leaf):
-            if low is not None:
-                lows[kid].append(low)
-            if high is not None:
-                highs[kid].append(high)
+    # No skip here: a requirement the operands' ranges already imply passes down requirements each implied by
+    # its operand's range (the inverses are exact), so the leaves gain nothing from it, and lose nothing.
+    requirement = _requirements(graph, has_leaf, emit, combine,
+                                lambda nid: ranges(nid) if isinstance(graph.nodes[nid], ir.Mean) else (None, None))
     new_lower, new_upper = [], []
     for index, (L, H) in enumerate(zip(lower, upper)):
         nid = graph.leaf_node.get(index)
