@@ -69,7 +69,7 @@ def test_a_batch_of_one_is_the_single_trial_exactly(tmp_path):
 
 
 def test_a_batch_stops_resumes_and_each_trial_has_its_own_records(tmp_path):
-    sweep = read(small(tmp_path, seeds="[0, 1]", steps="3000", eval_every="1000", batch_seeds="true"))
+    sweep = read(small(tmp_path, seeds="[0, 1]", steps="1500", eval_every="500", batch_seeds="true"))
     planned = driver.plan(sweep, tmp_path / "out", resume=False)
     [job] = driver.jobs(planned)
     events: list[dict] = []
@@ -77,7 +77,7 @@ def test_a_batch_stops_resumes_and_each_trial_has_its_own_records(tmp_path):
                                  should_stop=lambda: True)  # asked after 2 s, as the driver would
     assert [s["status"] for s in states] == ["interrupted", "interrupted"], Path(states[0]["log"]).read_text()
     step = states[0]["step"]
-    assert 0 < step < 3000 and states[1]["step"] == step
+    assert 0 < step < 1500 and states[1]["step"] == step
     for p, state in zip(job, states):
         run = Path(state["run_dir"])
         assert run.parent == p.folder and training.load_run(run).state["step"] == step
@@ -86,11 +86,11 @@ def test_a_batch_stops_resumes_and_each_trial_has_its_own_records(tmp_path):
     assert [p.action for p in driver.plan(sweep, tmp_path / "out", resume=True)] == ["resume", "resume"]
     states = trial_mod.run_batch([p.trial for p in job], [p.folder for p in job], resume=True,
                                  report=events.append)
-    assert [(s["status"], s["step"], s["attempts"]) for s in states] == [("done", 3000, 2)] * 2
+    assert [(s["status"], s["step"], s["attempts"]) for s in states] == [("done", 1500, 2)] * 2
     for p, seed in zip(job, (0, 1)):
         result = json.loads((p.folder / "result.json").read_text())
         assert result["seed"] == seed and result["resumed_at"] == [step]
-        assert [e["step"] for e in result["evals"]] == [1000, 2000, 3000]
+        assert [e["step"] for e in result["evals"]] == [500, 1000, 1500]
         assert result["batch"]["seeds"] == [0, 1]
     assert {e["trial"] for e in events} == {p.trial.name for p in job}
     assert [p.action for p in driver.plan(sweep, tmp_path / "out", resume=True)] == ["done", "done"]
