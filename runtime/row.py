@@ -125,6 +125,17 @@ def _and_min(values):
     return result
 
 
+def _np_power(x, k):
+    """np.power(x, k) as a float: the numpy runtime's powers (its power means' and emphasis) all go through
+    np.power, so one row and a batch run numpy's own power loop (a float64 scalar's `**` is C pow, which differs
+    from that loop by an ulp in a few per cent of cases)."""
+    with np.errstate(all="ignore"):
+        value = float(np.power(x, k))
+    if value != value:
+        raise _Fallback  # NaN: the numpy row says what it is
+    return value
+
+
 def _power(x, p, kind):
     if p == -1.0:
         return 1.0 / x
@@ -132,7 +143,7 @@ def _power(x, p, kind):
         return 1.0 / (x * x)
     if p == -0.5:
         return 1.0 / math.sqrt(x)
-    return _pow(x, p, kind, "lit")
+    return _np_power(x, p)
 
 
 def _and_pow(values, kinds, p):
@@ -150,7 +161,7 @@ def _and_pow(values, kinds, p):
             product *= v
         if not product >= _TINY:
             raise _Fallback
-        return math.sqrt(product) if n == 2 else math.pow(product, 1.0 / n)
+        return math.sqrt(product) if n == 2 else _np_power(product, 1.0 / n)
     total = _power(values[0], p, kinds[0])  # 1/0 raises ZeroDivisionError: the numpy row
     for v, kind in zip(values[1:], kinds[1:]):
         total += _power(v, p, kind)
@@ -161,7 +172,10 @@ def _and_pow(values, kinds, p):
         return 1.0 / v
     if p == -2.0:
         return 1.0 / math.sqrt(v)
-    return math.pow(1.0 / v, 2) if p == -0.5 else math.pow(v, 1.0 / p)
+    if p == -0.5:
+        r = 1.0 / v
+        return r * r  # np.square
+    return _np_power(v, 1.0 / p)
 
 
 def _flat(value) -> list[float]:
@@ -179,7 +193,7 @@ def _scalar(value) -> float:
 
 _GLOBALS: dict[str, Any] = {
     "_mn": _mn, "_mx": _mx, "_ramp": _ramp, "_computed": _computed, "_unit": _unit, "_pow": _pow,
-    "_sqrt": _sqrt, "_and_min": _and_min, "_and_pow": _and_pow, "_Fallback": _Fallback,
+    "_sqrt": _sqrt, "_and_min": _and_min, "_and_pow": _and_pow, "_Fallback": _Fallback, "_np_power": _np_power,
     "_exp": _ufunc(np.exp), "_log": _ufunc(np.log), "_tanh": _ufunc(np.tanh), "_sin": _ufunc(np.sin),
     "_cos": _ufunc(np.cos), "_atan2": _ufunc(np.arctan2),
     "_sum": _reduce(np.sum), "_mean": _reduce(np.mean), "_min1": _reduce(np.min), "_max1": _reduce(np.max),
@@ -381,7 +395,7 @@ class _Formulas(_Code):
             operand = self.value(node.operand)
             if isinstance(operand, float):
                 return operand**node.k
-            return self.new(f"_pow({operand[0]}, {_literal(node.k)}, {operand[1]!r}, 'lit')",
+            return self.new(f"_np_power({operand[0]}, {_literal(node.k)})",  # the runtime's _emph: np.power
                             loose=operand[0] in self.loose)
         if isinstance(node, ir.Mean):
             return self.mean(node)

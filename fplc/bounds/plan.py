@@ -52,6 +52,11 @@ MARGIN_FLOAT32 = 2.0**-15
 ROUNDS = 4
 # A mean with more operands than this (below which a leaf lies) keeps constant siblings in the further rounds.
 MAX_DYNAMIC_OPERANDS = 8
+# Further rounds are added only while the plan has at most this many steps: each round adds about as many steps
+# as the first, so a large non-exact spec (tests/test_limits.py: 60 lets, each used twice) keeps fewer rounds —
+# sound, possibly weaker — and its generated module stays a small multiple of its size. The random specs of
+# benchmarks/guarantee_rounds.py have 5 steps in one round and 24 in four (means): never near it.
+MAX_PLAN_STEPS = 1000
 
 OPS = {
     "pow": "S^(1/p) for S = n·T^p − e^rest, log-scaled (∧^p with p < 0; the operand's bound given the rest)",
@@ -160,6 +165,8 @@ def plan_formula(utility: ir.FormulaIR, leaves) -> GuaranteePlan:
         upper.append(H)
     if not exact:
         for _ in range(ROUNDS - 1):
+            if len(steps) > MAX_PLAN_STEPS:
+                break
             lower, upper = _further_round(graph, has_leaf, lo, hi, lower, upper, emit, combine)
     return GuaranteePlan(tuple(leaves), tuple(steps), tuple(lower), tuple(upper), max_utility, exact)
 
