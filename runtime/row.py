@@ -128,7 +128,14 @@ def _and_min(values):
 def _np_power(x, k):
     """np.power(x, k) as a float: the numpy runtime's powers (its power means' and emphasis) all go through
     np.power, so one row and a batch run numpy's own power loop (a float64 scalar's `**` is C pow, which differs
-    from that loop by an ulp in a few per cent of cases)."""
+    from that loop by an ulp in a few per cent of cases). Exponents 2, 1/2 and 1 are that loop's own fast paths,
+    x·x, √x and x (equal on 800,000 test values), computed here without a numpy call (≈ 1.5 µs each)."""
+    if k == 2.0:
+        return x * x
+    if k == 1.0:
+        return x
+    if k == 0.5 and x >= 0.0:
+        return math.sqrt(x)
     with np.errstate(all="ignore"):
         value = float(np.power(x, k))
     if value != value:

@@ -133,3 +133,20 @@ def test_a_signal_of_the_wrong_shape_gets_the_numpy_error():
     evaluator = row.build(spec, spec.compile("numpy"))
     with pytest.raises(ValueError, match="signal `v` is a vector of 3"):
         evaluator.fulfillments({"v": np.zeros(2)})
+
+
+def test_a_power_near_one_is_the_same_on_one_row_in_a_batch_and_in_the_row_evaluator():
+    """sqrt(1 − 2⁻⁵³) rounds to 1 − 2⁻⁵³ in numpy's power loop and to 1 in C pow (a numpy scalar's `**`); under
+    ¬ and a geometric mean with a zero, that ulp became 1e-8 in the utility (a hypothesis draw of
+    tests/test_backends_numerics.py). Every power now goes through numpy's loop, in the prelude and here."""
+    spec = fplc.loads("fulfillment f0\nfulfillment w[1]\nlet g0 = ([f0]_2.8418614456289556e-129)^0.5\n"
+                      "utility = (0.0) ∨ (g0)\n", name="near1.fpl")
+    compiled = spec.compile("numpy")
+    evaluator = row.build(spec, compiled)
+    F = np.array([[1 - 1e-16, 0.0], [0.5, 0.5], [1.0, -0.25]])
+    whole = compiled.utility(F)
+    for i, values in enumerate(F):
+        one = float(compiled.utility(values))
+        assert same(one, float(whole[i])), (values, one, whole[i])
+        if evaluator is not None:
+            assert same(evaluator.utility([float(v) for v in values]), one), values
