@@ -458,12 +458,10 @@ class SeedLearner(Learner):
     def explore(self, obs):
         """`bpg.Learner.explore` (the same noise scale, the seed's own generator) with the actor's weights in the
         single-seed layout (`actor`)."""
-        inner = self.inner
-        u_last = None if inner.problem.no_fpl else inner.u_last
-        return bpg.act(self.actor(), obs, bpg.noise_std(inner.config, u_last), inner.noise_gen)
+        return self.inner.explore(obs, self.actor())
 
     def act(self, obs):
-        return bpg.act(self.actor(), obs)
+        return self.inner.act(obs, self.actor())
 
     def actor(self) -> "_ActingActor":
         """The seed's actor weights as contiguous (out, in) copies: its parameters are transposed views of the

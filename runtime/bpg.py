@@ -436,12 +436,13 @@ class Learner(_learner_api.Learner):
         self.noise_gen = torch.Generator().manual_seed(problem.seed + 1)
         self.u_last: float | None = None  # the latest batch utility: parameter noise shrinks as it grows
 
-    def explore(self, obs: np.ndarray) -> np.ndarray:
+    def explore(self, obs: np.ndarray, actor: Actor | None = None) -> np.ndarray:
+        """Parameter-noise exploration; `actor`: the same weights in another layout (a batched seed's copies)."""
         u_last = None if self.problem.no_fpl else self.u_last
-        return act(self.agent.actor, obs, noise_std(self.config, u_last), self.noise_gen)
+        return act(self.agent.actor if actor is None else actor, obs, noise_std(self.config, u_last), self.noise_gen)
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return act(self.agent.actor, obs)
+    def act(self, obs: np.ndarray, actor: Actor | None = None) -> np.ndarray:
+        return act(self.agent.actor if actor is None else actor, obs)
 
     def update(self, batch: dict) -> dict:
         metrics = update(self.agent, batch, self.problem.utility)

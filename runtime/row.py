@@ -143,7 +143,7 @@ def _np_power(x, k):
     return value
 
 
-def _power(x, p, kind):
+def _power(x, p):
     if p == -1.0:
         return 1.0 / x
     if p == -2.0:
@@ -153,7 +153,7 @@ def _power(x, p, kind):
     return _np_power(x, p)
 
 
-def _and_pow(values, kinds, p):
+def _and_pow(values, p):
     """The numpy runtime's M_p for p = 0 (the product's root) and p ≤ -1/4 (the mean of powers), and its repair
     of rows with a zero operand (M_p = 0); the other rows it repairs (an underflow, an overflow, NaN) raise
     _Fallback."""
@@ -169,9 +169,9 @@ def _and_pow(values, kinds, p):
         if not product >= _TINY:
             raise _Fallback
         return math.sqrt(product) if n == 2 else _np_power(product, 1.0 / n)
-    total = _power(values[0], p, kinds[0])  # 1/0 raises ZeroDivisionError: the numpy row
-    for v, kind in zip(values[1:], kinds[1:]):
-        total += _power(v, p, kind)
+    total = _power(values[0], p)  # 1/0 raises ZeroDivisionError: the numpy row
+    for v in values[1:]:
+        total += _power(v, p)
     if not math.isfinite(total):
         raise _Fallback
     v = total / n
@@ -421,12 +421,11 @@ class _Formulas(_Code):
         else:
             # A constant operand is an array the code generator materialises (`_full`): a 0-d array here.
             texts = [_literal(o) if isinstance(o, float) else o[0] for o in operands]
-            kinds = ["arr0" if isinstance(o, float) else o[1] for o in operands]
             loose = any(not isinstance(o, float) and o[0] in self.loose for o in operands)
             if node.p == -math.inf:
                 result = self.new(f"_and_min([{', '.join(texts)}])", loose)
             elif node.p == 0 or node.p <= _DIRECT_BELOW:
-                result = self.new(f"_and_pow([{', '.join(texts)}], {tuple(kinds)!r}, {_literal(node.p)})", loose)
+                result = self.new(f"_and_pow([{', '.join(texts)}], {_literal(node.p)})", loose)
             else:
                 raise Unsupported(f"a power mean with p = {node.p:g} (the runtime's scaled form)")
         return self.negate(result) if negate else result

@@ -113,8 +113,8 @@ class Trial:
 
     def definition(self) -> dict:
         """What makes a trial the same trial on resume: its budget may grow, its threshold and whether it stops
-        there may change, and so may whether it trains batched with its arm's other seeds (a trial that stopped at its threshold continues from its checkpoint when the sweep no
-        longer stops there)."""
+        there may change (a trial that stopped at its threshold continues from its checkpoint when the sweep no
+        longer stops there), and so may whether it trains batched with its arm's other seeds."""
         data = self.to_dict()
         for key in ("steps", "threshold", "stop_at_threshold", "batch_seeds"):  # a seed batched or not: one run
             data.pop(key)
