@@ -389,9 +389,7 @@ class FplcRun:
             row = evaluation.row(t.last_eval_step, returns, components)
             values["trainer/return"] = values["eval/return"]
             values["eval/return"], values["eval/return_std"] = row["mean"], row["std"]
-        go_on = self.book.on_eval(t.last_eval_step, values, row, seconds)
-        write_state(self.book.dir, self.book.state)
-        return go_on
+        return self.book.on_eval(t.last_eval_step, values, row, seconds)  # which writes trial.json
 
     def callback(self, trainer) -> bool:
         """`Trainer.run`'s callback: False ends the run (the trainer saves a checkpoint first)."""
