@@ -220,6 +220,13 @@ class SpecFunctions:
         return float(self.numpy.utility(np.asarray(r, dtype=np.float64)))
 
 
+def eval_seeds(seed: int, episodes: int) -> list[int]:
+    """The reset seeds of a run's evaluation episodes: 1_000_000 + 1000 · seed + i, disjoint from every training
+    seed (those are small) and the same for every learner of a run seed. The one definition: the sweep's
+    evaluators (`fplc.sweep.evaluation`, SB3 trials) read it from here."""
+    return [1_000_000 + 1000 * seed + i for i in range(episodes)]
+
+
 def episode_mean(r_sum: np.ndarray, steps: int, terminated: bool, horizon: int | None) -> np.ndarray:
     """An episode's average fulfillment: the one rule for training logs, evaluation and rollout.
 
@@ -461,8 +468,8 @@ class Trainer:
     def evaluate(self) -> dict:
         leaves = self.spec.leaves
         returns, utilities, means = [], [], []
-        for i in range(self.config.eval_episodes):
-            obs = self.eval_env.reset(seed=1_000_000 + 1000 * self.options.seed + i)
+        for episode_seed in eval_seeds(self.options.seed, self.config.eval_episodes):
+            obs = self.eval_env.reset(seed=episode_seed)
             total, r_sum, steps = 0.0, np.zeros(len(leaves)), 0
             while True:
                 result = self.eval_env.step(self.env_action(self.learner.act(obs)))

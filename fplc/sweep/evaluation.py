@@ -37,14 +37,10 @@ from pathlib import Path
 from typing import Callable
 
 from ..files import atomic_write
+from ..runtime.train import eval_seeds  # the trainer's evaluation seeds, one definition for every evaluator
 
 RESULT_FILE = "result.json"
 EVALUATORS = ("trainer", "gymnasium")
-
-
-def eval_seeds(seed: int, episodes: int) -> list[int]:
-    """The evaluation episodes' reset seeds of run seed `seed` (the trainer's own evaluator uses the same)."""
-    return [1_000_000 + 1000 * seed + i for i in range(episodes)]
 
 
 def evaluate(policy: Callable, env_id: str, seeds: list[int], components: dict | None = None) -> list[float]:

@@ -108,11 +108,13 @@ def evaluate(model, env_id: str, seed: int, episodes: int) -> list[float]:
     """Env returns of the deterministic policy, one episode per fixed seed (the trainer's evaluation seeds)."""
     import gymnasium as gym
 
+    from .evaluation import eval_seeds
+
     env = gym.make(env_id)
     try:
         returns = []
-        for i in range(episodes):
-            obs, _ = env.reset(seed=1_000_000 + 1000 * seed + i)
+        for episode_seed in eval_seeds(seed, episodes):
+            obs, _ = env.reset(seed=episode_seed)
             total, done = 0.0, False
             while not done:
                 action, _ = model.predict(obs, deterministic=True)
