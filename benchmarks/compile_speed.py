@@ -148,11 +148,11 @@ def best(functions: dict, repeats: int, number: int | None = None) -> dict:
     `number` calls make one sample; by default as many as fill MIN_SAMPLE_S of the slowest function."""
     times = {name: math.inf for name in functions}
     slowest = 0.0
-    for f in functions.values():  # warm up (and compile, for jit), then time one call
+    for f in functions.values():  # warm up (and compile, for jit), then time one call, on the samples' clock
         f()
-        start = time.perf_counter()
+        start = clock()
         f()
-        slowest = max(slowest, time.perf_counter() - start)
+        slowest = max(slowest, clock() - start)
     if number is None:
         number = max(1, math.ceil(MIN_SAMPLE_S / max(slowest, 1e-9)))
     for _ in range(repeats):

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import importlib.util
 import sys
-import time
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -18,34 +19,28 @@ def _compile_speed():
     return module
 
 
-def _busy(seconds: float) -> None:
-    end = time.perf_counter() + seconds
-    while time.perf_counter() < end:
-        pass
-
-
 def test_best_reports_seconds_per_call_with_samples_of_many_calls(monkeypatch):
+    # A virtual clock that only the timed functions advance: the counts and the times are exact, whatever else
+    # the machine runs (busy loops on wall time failed here under load).
     bench = _compile_speed()
+    now = [0.0]
     monkeypatch.setattr(bench, "MIN_SAMPLE_S", 0.02)
-    monkeypatch.setattr(bench, "clock", time.perf_counter)  # the busy loops wait on wall time
+    monkeypatch.setattr(bench, "clock", lambda: now[0])
     calls = {"short": 0, "long": 0}
 
     def short():
         calls["short"] += 1
-        _busy(0.001)
+        now[0] += 0.001
 
     def long():
         calls["long"] += 1
-        _busy(0.004)
+        now[0] += 0.004
 
     times = bench.best({"short": short, "long": long}, repeats=2)
-    # Both get the number of calls that fills a sample of the slowest: 0.02 s / 4 ms = 5 per sample, fewer if
-    # the probe call ran long on a loaded machine. Each counts a warm-up and a probe call, then two samples.
-    assert calls["short"] == calls["long"]
-    per_sample = (calls["short"] - 2) / 2
-    assert per_sample == int(per_sample) and 1 <= per_sample <= 5
-    assert 0.001 <= times["short"] < 0.003  # seconds per call, not per sample
-    assert 0.004 <= times["long"] < 0.008
+    # Both get the number of calls that fills a sample of the slowest, 0.02 s / 4 ms = 5 per sample; each counts
+    # a warm-up and a probe call, then two samples.
+    assert calls == {"short": 2 + 2 * 5, "long": 2 + 2 * 5}
+    assert times["short"] == pytest.approx(0.001) and times["long"] == pytest.approx(0.004)  # per call, not per sample
 
 
 def test_an_explicit_number_of_calls_is_kept():
