@@ -1,0 +1,186 @@
+"""Why no fplc learner reaches Reacher's −3.75: the learner, or the spec's trade-off? Measured side by side.
+
+Reacher-v5's return is −distance − ‖torque‖² per step. On `specs/reacher.fpl` every fplc learner ends closer to the
+target than the baselines (reward_dist −2.6 against −3.5 to −4.1 per episode) but spends far more torque
+(reward_ctrl −10 to −60 against −0.7; docs/benchmarks.md, "Where the return goes"). Two explanations predict
+different numbers here:
+
+* the learner fails to optimise the spec (say, its critic does not resolve torque's small per-step price): then a
+  policy trained on the env's reward (SB3 SAC, or the same core with --no-fpl) scores *higher on the spec's own
+  utility* than the FPL policy;
+* the spec prefers that trade-off (it values the last centimetres more than the env's linear distance term does):
+  then the FPL policy has the higher utility and the lower return.
+
+Each arm trains `--steps` env steps on one seed, in memory: `fpl-td3` on the spec, `fpl-td3 --no-fpl` (env
+reward, same core), and SB3 SAC with the benchmark's Reacher settings (`benchmarks/sample_efficiency.py`,
+HYPERPARAMS["sac"]). Every policy is then scored on the same `--episodes` evaluation episodes (fixed seeds) by
+the env's return, its reward terms, and the spec's utility of each episode's mean fulfillment (the trainer's
+evaluation rule, `fplc.runtime.train.episode_mean`). For the FPL arm, the actor's gradient ∂u(FQ(s, a))/∂a at
+a = π(s) is also split by objective (∂u/∂FQ_i · ∂FQ_i/∂a) and projected on the direction that lowers torque: which
+objective pulls the torque up, and whether the critic sees the torque's immediate price (1 − γ)·∂calm/∂a at all.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reacher_tradeoff.py --seeds 0 --steps 30000
+
+writes benchmarks/results/reacher_tradeoff.json and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEC = ROOT / "specs" / "reacher.fpl"
+OUT = ROOT / "benchmarks" / "results" / "reacher_tradeoff.json"
+ENV = "Reacher-v5"
+
+
+def fplc_trainer(seed: int, steps: int, no_fpl: bool, algo: str = "fpl-td3"):
+    import fplc
+    from fplc.runtime import train as training
+
+    options = training.RunOptions(spec_path=str(SPEC), env_id=ENV, steps=steps, seed=seed, no_fpl=no_fpl, algo=algo,
+                                  eval_every=max(steps, 1), checkpoint_every=0, checkpoint_seconds=0)
+    return training.start(options, fplc.load(SPEC), write=False)
+
+
+def sac_model(seed: int, steps: int):
+    spec = importlib.util.spec_from_file_location("fplc_bench_sample_efficiency", ROOT / "benchmarks" /
+                                                  "sample_efficiency.py")
+    harness = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = harness
+    spec.loader.exec_module(harness)
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    params = dict(harness.HYPERPARAMS["sac"][ENV])
+    model = SAC("MlpPolicy", gym.make(ENV), seed=seed, device="cpu", verbose=0, **params)
+    model.learn(total_timesteps=steps)
+    return model, params
+
+
+def score(scorer, act, episodes: int, seed: int) -> dict:
+    """Return, reward terms and spec utility of deterministic `act` (obs -> env action) on fixed episodes,
+    stepped on `scorer`'s adapter env (which reports the spec's signals and the env's info)."""
+    from fplc.runtime import train as training
+
+    env, fns = scorer.eval_env, scorer.fns
+    returns, utilities, terms = [], [], {}
+    for episode_seed in training.eval_seeds(seed, episodes):
+        obs = env.reset(seed=episode_seed)
+        total, r_sum, steps = 0.0, np.zeros(len(scorer.spec.leaves)), 0
+        while True:
+            result = env.step(act(obs))
+            total += result.reward
+            r_sum += fns.fulfillments(result.signals)
+            for name, value in result.info.items():
+                if name.startswith("reward_") and np.ndim(value) == 0:
+                    terms[name] = terms.get(name, 0.0) + float(value) / episodes
+            steps += 1
+            obs = result.obs
+            if result.terminated or result.truncated:
+                break
+        returns.append(total)
+        utilities.append(fns.utility(training.episode_mean(r_sum, steps, result.terminated, scorer.horizon)))
+    return {"return": float(np.mean(returns)), "utility": float(np.mean(utilities)),
+            "terms": {k: round(v, 3) for k, v in sorted(terms.items())}}
+
+
+def actor_gradient(trainer, episodes: int, seed: int) -> dict:
+    """The FPL actor's gradient at a = π(s), split by objective, along the direction that lowers torque."""
+    import torch
+
+    from fplc.runtime import train as training
+
+    learner, spec, gamma = trainer.learner, trainer.spec, trainer.config.gamma
+    obs_rows, act_rows = [], []
+    for episode_seed in training.eval_seeds(seed, episodes):
+        obs = trainer.eval_env.reset(seed=episode_seed)
+        while True:
+            action = np.asarray(learner.act(obs), dtype=np.float32)
+            obs_rows.append(np.asarray(obs, dtype=np.float32))
+            act_rows.append(action)
+            result = trainer.eval_env.step(trainer.env_action(action))
+            obs = result.obs
+            if result.terminated or result.truncated:
+                break
+    S = torch.as_tensor(np.stack(obs_rows))
+    A = torch.as_tensor(np.stack(act_rows)).requires_grad_(True)
+    fq = learner.critic.q1(S, A)
+    u = trainer.fns.torch_utility(fq)
+    (du_dfq,) = torch.autograd.grad(u.sum(), fq, retain_graph=True)
+    # the immediate price of torque in each calm objective: (1 − γ)·∂calm_j/∂a, by autograd through the spec
+    Ad = A.detach().clone().requires_grad_(True)
+    f = spec.compile("torch").fulfillments({"distance": torch.zeros(len(act_rows)), "torque": Ad})
+    down = -A.detach().double()  # the direction that lowers every joint's torque
+    down = down / down.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    out = {"states": len(act_rows), "objectives": {}}
+    for i, leaf in enumerate(spec.leaves):
+        (g,) = torch.autograd.grad(fq[:, i].sum(), A, retain_graph=True)
+        g = g.double()
+        pull = du_dfq[:, i].double()[:, None] * g  # this objective's part of ∂u/∂a
+        row = {"du_dfq_mean": float(du_dfq[:, i].mean()), "critic_grad_norm_mean": float(g.norm(dim=1).mean()),
+               "utility_pull_along_lower_torque_mean": float((pull * down).sum(1).mean())}
+        (df,) = torch.autograd.grad(f[..., i].sum(), Ad, retain_graph=True)
+        h = (1.0 - gamma) * df.double()
+        if float(h.abs().max()) > 0.0:
+            keep = h.norm(dim=1) > 1e-12
+            row["immediate_norm_mean"] = float(h.norm(dim=1).mean())
+            row["cos_critic_immediate_mean"] = float(torch.nn.functional.cosine_similarity(g[keep], h[keep], dim=1)
+                                                     .mean())
+        out["objectives"][leaf] = row
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", default="0")
+    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--arms", default="fpl,no-fpl,sac")
+    parser.add_argument("--out", default=str(OUT))
+    args = parser.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    results = []
+    for seed in [int(s) for s in args.seeds.split(",")]:
+        scorer = fplc_trainer(seed, 1, no_fpl=False)  # the adapter env and compiled spec every policy is scored by
+        for arm in args.arms.split(","):
+            start = time.process_time()
+            row = {"arm": arm, "seed": seed, "steps": args.steps}
+            if arm == "sac":
+                model, row["hyperparameters"] = sac_model(seed, args.steps)
+                row.update(score(scorer, lambda o: model.predict(o, deterministic=True)[0], args.episodes, seed))
+            else:
+                trainer = fplc_trainer(seed, args.steps, no_fpl=arm == "no-fpl")
+                trainer.run()
+                learner = trainer.learner
+                row.update(score(scorer, lambda o: trainer.env_action(learner.act(o)), args.episodes, seed))
+                if arm == "fpl":
+                    row["actor_gradient"] = actor_gradient(trainer, args.episodes, seed)
+                trainer.close()
+            row["cpu_s"] = round(time.process_time() - start, 1)
+            results.append(row)
+            print(f"{arm:7s} seed {seed}: return {row['return']:8.2f}  utility {row['utility']:.4f}  {row['terms']}",
+                  flush=True)
+            for leaf, o in row.get("actor_gradient", {}).get("objectives", {}).items():
+                print(f"    {leaf:8s} du/dFQ {o['du_dfq_mean']:.3f} |dFQ/da| {o['critic_grad_norm_mean']:.5f} "
+                      f"pull along lower torque {o['utility_pull_along_lower_torque_mean']:+.6f}"
+                      + (f"  immediate |h| {o['immediate_norm_mean']:.5f} cos {o['cos_critic_immediate_mean']:+.3f}"
+                         if "immediate_norm_mean" in o else ""), flush=True)
+        scorer.close()
+    command = "benchmarks/reacher_tradeoff.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    Path(args.out).write_text(json.dumps({"command": command, "env": ENV, "spec": "specs/reacher.fpl",
+                                          "results": results}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
