@@ -80,8 +80,21 @@ def analyse_formula(
     if unknown:
         raise ValueError(f"domain names unknown leaves: {', '.join(sorted(unknown))}")
     analysis = Analysis(utility, leaves, dict(lets or {}), domain)
-    graph = analysis.graph
     max_utility = analysis.maximise(analysis.domain)[0]
+    return analyse_level(analysis, max_utility, y, only=only, name=name, with_guarantees=with_guarantees)
+
+
+def analyse_level(
+    analysis: Analysis,
+    max_utility: float,
+    y: float,
+    only: Iterable[str] | None = None,
+    name: str = "",
+    with_guarantees: bool = True,
+) -> BoundResult:
+    """`analyse_formula` at level y on an `Analysis` already built, `max_utility` its `maximise` over its domain:
+    what a table of many levels (`fplc.bounds.plan`) calls, so that it builds and maximises once."""
+    leaves, graph = analysis.leaves, analysis.graph
     # The bounds are proved for utility ≥ y − η rather than ≥ y: a utility computed in floating point can exceed
     # its exact value by a few ulps, and where the inverse is steep (1 − f³ ≥ 1 ⇒ f = 0, yet 1 − (1e-7)³ rounds
     # to 1) that would put a leaf outside an exact interval.
