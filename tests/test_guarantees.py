@@ -172,9 +172,11 @@ def test_gradients_are_finite_at_every_level(backend):
         assert np.isfinite(grad).all(), (path, grad)
 
 
+# both_ways: a non-exact plan, its table included.
+@pytest.mark.parametrize("path", ["specs/lunar_lander.fpl", "docs/examples/both_ways.fpl"])
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
-def test_float32_levels_give_float32_bounds_rounded_outwards(backend):
-    spec = fplc.load("specs/lunar_lander.fpl")
+def test_float32_levels_give_float32_bounds_rounded_outwards(backend, path):
+    spec = fplc.load(path)
     wide = spec.compile("numpy").guarantees(LEVELS)
     if backend == "torch":
         torch = pytest.importorskip("torch")
@@ -223,11 +225,13 @@ def test_every_plan_operation_has_code_in_every_library():
     assert guarantees.LIBRARIES == {"numpy", "torch", "jax"}
 
 
-def test_jax_without_float64_computes_in_float32_with_the_wider_margin():
+# both_ways: a non-exact plan, whose table's levels are rounded up to float32 there.
+@pytest.mark.parametrize("path", ["specs/lunar_lander.fpl", "docs/examples/both_ways.fpl"])
+def test_jax_without_float64_computes_in_float32_with_the_wider_margin(path):
     pytest.importorskip("jax")
     # A fresh process: the other tests turn jax_enable_x64 on for the whole session.
     code = ("import json, sys, numpy as np, fplc, jax.numpy as jnp\n"
-            "spec = fplc.load('specs/lunar_lander.fpl')\n"
+            f"spec = fplc.load({path!r})\n"
             "g = spec.compile('jax').guarantees(jnp.asarray(json.loads(sys.argv[1]), dtype=jnp.float32))\n"
             "print(json.dumps([str(g['min'].dtype), np.asarray(g['min'], float).tolist(),"
             " np.asarray(g['max'], float).tolist()]))\n")
@@ -235,7 +239,7 @@ def test_jax_without_float64_computes_in_float32_with_the_wider_margin():
                          env={**os.environ, "JAX_ENABLE_X64": "0", "JAX_PLATFORMS": "cpu"})
     assert run.returncode == 0, run.stderr
     dtype, low, high = json.loads(run.stdout)
-    at = fplc.load("specs/lunar_lander.fpl").compile("numpy").guarantees(LEVELS.astype(np.float32).astype(float))
+    at = fplc.load(path).compile("numpy").guarantees(LEVELS.astype(np.float32).astype(float))
     assert dtype == "float32"
     assert (np.array(low) <= at["min"]).all() and (np.array(high) >= at["max"]).all()
     assert np.allclose(low, at["min"], atol=1e-4)
@@ -246,21 +250,32 @@ def test_jax_without_float64_computes_in_float32_with_the_wider_margin():
 ROUND_LEVELS = np.array([0.0, 1e-300, 1e-3, 0.3, 0.5, 0.7, 0.9, 1.0 - 1e-16, 1.0])
 
 
-def _with_rounds(rounds, make):
+def _with_rounds(rounds, make, table=False):
+    """make() with plan.ROUNDS = rounds and, unless `table`, no table: the rules' own rounds (see "the table")."""
     from fplc.bounds import plan
 
-    shipped = plan.ROUNDS
+    shipped = plan.ROUNDS, plan.TABLE_RESOLUTION
     plan.ROUNDS = rounds
+    if not table:
+        plan.TABLE_RESOLUTION = 0
     try:
         return make()
     finally:
-        plan.ROUNDS = shipped
+        plan.ROUNDS, plan.TABLE_RESOLUTION = shipped
 
 
 def _one_round(text, backend="numpy"):
     from fplc.backends import compile_spec
 
     return _with_rounds(1, lambda: compile_spec(fplc.loads(text), backend))
+
+
+def _rounds_only(text, backend="numpy"):
+    """The shipped rounds without the table."""
+    from fplc.backends import compile_spec
+    from fplc.bounds import plan
+
+    return _with_rounds(plan.ROUNDS, lambda: compile_spec(fplc.loads(text), backend))
 
 
 def test_exact_plans_are_unchanged_and_round_one_comes_first():
@@ -317,7 +332,7 @@ def test_further_rounds_have_finite_gradients_and_agree_across_backends(text):
 def test_both_ways_gets_the_fixpoints_bound():
     spec = fplc.load("docs/examples/both_ways.fpl")
     u = 0.5
-    b = spec.compile("numpy").guarantees(np.array([u]))["min"][0, 1]
+    b = _rounds_only(spec.source).guarantees(np.array([u]))["min"][0, 1]  # the rounds' part (the table's: below)
     once = _one_round(spec.source)
     assert abs(once.guarantees(np.array([u]))["min"][0, 1] - 0.125) < 1e-9  # one round: b ≥ y³
     # The fixpoint of the rules: a ∈ [l, 1 − l] with l(1 − l) = y³, so b ≥ y³/(1 − l)² = 0.171573 at y = 0.5;
@@ -326,3 +341,100 @@ def test_both_ways_gets_the_fixpoints_bound():
     limit = u**3 / (1 - (1 - math.sqrt(1 - 4 * u**3)) / 2) ** 2
     assert 0.1713 <= b <= limit
     assert b <= spec.bound(u)["b"].min
+
+
+# ---------------------------------------------------------------------------------------------- the table
+# A non-exact plan also carries spec.bound's own numbers at tabulated levels (plan.table_levels); guarantees(u)
+# takes the stronger of the rounds' bound and the table's row at the largest tabulated level ≤ u.
+def _strongest_below(spec, levels):
+    """Per tabulated level, the strongest of spec.bound's bounds at it and every lower one (what the row holds:
+    utility ≥ y_k implies utility ≥ every lower level); None from the first infeasible level on."""
+    n = len(spec.leaves)
+    low, high, rows = np.zeros(n), np.ones(n), []
+    for y in levels:
+        result = spec.bound(float(y))
+        if not result.feasible or rows and rows[-1] is None:
+            rows.append(None)
+            continue
+        low = np.maximum(low, [result[leaf].min for leaf in spec.leaves])
+        high = np.minimum(high, [result[leaf].max for leaf in spec.leaves])
+        rows.append((low.copy(), high.copy()))
+    return rows
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(specs(max_leaves=3), st.lists(st.floats(1e-3, 1.0), min_size=1, max_size=4))
+@example("fulfillment a, b\nutility = a ∧ ¬a ∧ b", [0.3, 0.5, 0.51])
+@example("fulfillment f0\nutility = ¬((¬(f0)) ∨^-inf ([f0]_0.1))", [1.0])
+def test_the_table_gives_spec_bound_at_its_levels_and_never_more_between(text, levels):
+    spec = fplc.loads(text)
+    plan = guarantee_plan(spec)
+    if plan.exact or not plan.table_levels:
+        return
+    compiled = spec.compile("numpy")
+    grid = np.array(plan.table_levels)
+    g = compiled.guarantees(grid)
+    for k, row in enumerate(_strongest_below(spec, grid)):
+        if row is None:  # no input reaches the level: the row is the empty interval that proves it
+            assert (g["min"][k] > g["max"][k]).all(), (grid[k], g["min"][k], g["max"][k])
+            continue
+        low, high = row
+        assert (g["min"][k] <= low).all() and (g["max"][k] >= high).all(), (grid[k], g["min"][k], low)
+        assert (low - g["min"][k] <= 1e-9).all() and (g["max"][k] - high <= 1e-9).all(), (grid[k], g["min"][k], low)
+    # Between the levels: never more than spec.bound (beyond the margin), and at least what the rounds give alone.
+    levels = np.concatenate([ROUND_LEVELS, levels, (grid[:-1] + grid[1:]) / 2, np.nextafter(grid, 0.0)])
+    g, rounds = compiled.guarantees(levels), _rounds_only(text).guarantees(levels)
+    assert (g["min"] >= rounds["min"]).all() and (g["max"] <= rounds["max"]).all()
+    inside = levels > 0.0
+    _compare(spec, {k: v[inside] for k, v in g.items()}, levels[inside])
+
+
+def test_both_ways_gets_spec_bound_from_the_table():
+    spec = fplc.load("docs/examples/both_ways.fpl")
+    plan = guarantee_plan(spec)
+    assert 0.5 in plan.table_levels  # a multiple of 1/32
+    g = spec.compile("numpy").guarantees(np.array([0.5, 0.51, 0.49]))
+    want = spec.bound(0.5)["b"].min  # 4·0.5³ = 0.5, less the analysis's own rounding: 0.499627
+    assert want - 1e-9 <= g["min"][0, 1] <= want and g["min"][0, 1] > 0.4996  # the rounds alone: 0.1713
+    assert want - 1e-9 <= g["min"][1, 1] <= spec.bound(0.51)["b"].min  # 0.51: the row at 0.5
+    assert g["min"][2, 1] <= spec.bound(0.49)["b"].min  # 0.49: the row at 15/32
+
+
+def test_the_tables_part_has_gradient_zero_and_the_rounds_part_keeps_its_own():
+    torch = pytest.importorskip("torch")
+    spec = fplc.load("docs/examples/both_ways.fpl")
+    u = np.array([0.5, 0.52, 1e-3, 0.0, 1.0, 1.5])
+    t = torch.tensor(u, requires_grad=True)
+    g = spec.compile("torch").guarantees(t)
+    want = spec.compile("numpy").guarantees(u)
+    assert np.allclose(g["min"].detach().numpy(), want["min"], rtol=0, atol=1e-12)
+    (g["min"].sum() + g["max"].sum()).backward()
+    grad = t.grad.numpy()
+    assert np.isfinite(grad).all(), grad
+    # Where the table's row is the stronger (0.5 and 0.52; the empty interval above MAX_UTILITY) b's lower bound is a
+    # constant, gradient 0; elsewhere (no tabulated level ≤ 1e-3) it is the rounds' own, with their gradient.
+    t2 = torch.tensor(u, requires_grad=True)
+    rounds = _rounds_only(spec.source, "torch").guarantees(t2)
+    rounds["min"][:, 1].sum().backward()
+    t3 = torch.tensor(u, requires_grad=True)
+    spec.compile("torch").guarantees(t3)["min"][:, 1].sum().backward()
+    table_wins = g["min"][:, 1].detach().numpy() > rounds["min"][:, 1].detach().numpy()
+    assert table_wins[:2].all() and (t3.grad.numpy()[table_wins] == 0.0).all()
+    assert np.allclose(t3.grad.numpy()[~table_wins], t2.grad.numpy()[~table_wins])
+
+
+def test_the_table_is_capped_by_size_not_time():
+    from fplc.bounds import plan
+
+    from test_limits import doubling_lets
+
+    large = guarantee_plan(fplc.loads(doubling_lets(60)))  # 60 lets, each used twice: no table
+    assert not large.exact and large.table_levels == ()
+    assert plan.table_levels(0.6, 16) == tuple(k / 32 for k in range(1, 20)) + (0.6,)
+    # A larger spec gets a coarser table (levels of the finer one), then none; the same spec, the same table.
+    size = plan.TABLE_WORK // 10
+    coarse = plan.table_levels(1.0, size)
+    assert 0 < len(coarse) <= 10 and set(coarse) <= set(plan.table_levels(1.0, 1))
+    assert plan.table_levels(1.0, plan.TABLE_WORK) == ()
+    assert guarantee_plan(fplc.load("docs/examples/both_ways.fpl")).table_levels == plan.table_levels(
+        guarantee_plan(fplc.load("docs/examples/both_ways.fpl")).max_utility, 4 * 2 * (1 + 1))  # a: both ways

@@ -4,8 +4,10 @@
     g["min"], g["max"]                         # (..., n) in LEAVES order: what `utility ≥ u` implies per leaf
 
 The plan (`fplc.bounds.plan`) is the propagation rules of `spec.bound(y)` as straight-line code over a batch of
-levels (for a non-exact plan, several rounds of them, with interval evaluation of the nodes between); this module
-only spells its operations in each library. The function is vectorised and
+levels (for a non-exact plan, several rounds of them, with interval evaluation of the nodes between, and a table
+of `spec.bound`'s own numbers at fixed levels, of which each level takes the row at the largest tabulated level
+at or below it: `_G_LEVELS`, `_G_MIN`, `_G_MAX` and `_g_table`); this module only spells its operations in each
+library. The function is vectorised and
 differentiable (every `where` picks between branches that are both finite, so no NaN reaches a gradient), and it
 rounds outwards: a lower bound is lowered, an upper bound raised, by the plan's margin, and a float32 result is
 rounded down (a lower bound) or up (an upper one) from the float64 it was computed in.
@@ -167,7 +169,11 @@ def _g_pow_dyn(T, S, least, p, n, rest):
 
 def _g_mean(X, p, n, log_n, C):
     """M_p (p = 0 or p < 0) of the arrays X and of constant operands whose logs sum to C (p = 0) or whose p·log
-    has log-sum-exp C (p < 0), n operands in all: 0 if one is 0, else in log space (no power overflows)."""
+    has log-sum-exp C (p < 0), n operands in all: 0 if one is 0, else in log space (no power overflows).
+
+    Not the numeric preludes' `_and_pow` on purpose: this one takes the constant operands folded into C, is one
+    text for all three libraries, and keeps every gradient finite with `where` between finite branches, where
+    `_and_pow` repairs its zero and overflow rows in place for ulp accuracy (torch and JAX have their own)."""
     logs, zero = _g_safe_logs(X)
     if p == 0.0:
         x = C
@@ -184,6 +190,69 @@ def _g_mean(X, p, n, log_n, C):
         total = total + {exp}(e - top)
     return {where}(zero, 0.0, {exp}({ceil_meanp}))
 '''
+
+
+# The table of a non-exact plan (`GuaranteePlan.table_levels`): row k of _G_MIN / _G_MAX holds the analysis's
+# bounds at the k-th tabulated level, row 0 none (no tabulated level ≤ u). The row is picked on the level itself,
+# clamped as `_g_begin` clamps it (not on y, which the rounding margin has lowered), so that a row is only used
+# for a level at or above its own; a constant to autodiff (gradient 0).
+_TABLE = {
+    "numpy": '''\
+def _g_table(u, y):
+    """The tabulated bounds (min, max) at the largest tabulated level ≤ u: (..., n) each."""
+    c = np.minimum(np.maximum(np.asarray(u).astype(np.float64), 0.0), MAX_UTILITY)
+    k = np.searchsorted(np.asarray(_G_LEVELS), c, side="right")
+    return np.asarray(_G_MIN)[k], np.asarray(_G_MAX)[k]
+''',
+    "torch": '''\
+def _g_table(u, y):
+    """The tabulated bounds (min, max) at the largest tabulated level ≤ u: (..., n) each."""
+    c = torch.clamp(torch.as_tensor(u).detach().to(y.device, torch.float64), 0.0, MAX_UTILITY)
+    levels = torch.tensor(_G_LEVELS, dtype=torch.float64, device=y.device)
+    k = torch.searchsorted(levels, c.reshape(-1).contiguous(), right=True).reshape(c.shape)
+    low = torch.tensor(_G_MIN, dtype=torch.float64, device=y.device)
+    return low[k], torch.tensor(_G_MAX, dtype=torch.float64, device=y.device)[k]
+''',
+    "jax": '''\
+def _g_table(u, y):
+    """The tabulated bounds (min, max) at the largest tabulated level ≤ u: (..., n) each. In float32 (no
+    jax_enable_x64) the levels are rounded up, so that a row is still never used below its level."""
+    c = jax.lax.stop_gradient(jnp.clip(jnp.asarray(u).astype(y.dtype), 0.0, MAX_UTILITY))
+    levels = jnp.asarray(_G_LEVELS if y.dtype == jnp.float64 else _G_LEVELS32, dtype=y.dtype)
+    k = jnp.searchsorted(levels, c, side="right")
+    return jnp.asarray(_G_MIN, dtype=y.dtype)[k], jnp.asarray(_G_MAX, dtype=y.dtype)[k]
+''',
+}
+
+
+def _up32(x: float) -> float:
+    """x rounded up to a float32 (a tabulated level for JAX without float64: never below the true one)."""
+    import numpy as np  # only when a module is generated
+
+    f = np.float32(x)
+    return float(f) if float(f) >= x else float(np.nextafter(f, np.float32(np.inf)))
+
+
+def _table_lines(plan: GuaranteePlan, target: str) -> list[str]:
+    """The module constants of a plan's table, and its `_g_table` (none without a table)."""
+    if not plan.table_levels:
+        return []
+
+    def rows(table) -> str:
+        return "(\n" + "".join(f"    ({', '.join(map(repr, row))},),\n" for row in table) + ")"
+
+    lines = [
+        "# The analysis's own bounds (spec.bound, its branch and bound included) at the tabulated levels: row k",
+        "# of _G_MIN / _G_MAX is what utility ≥ _G_LEVELS[k − 1] implies per leaf (monotone in k; min 1 and max 0",
+        "# where no input reaches the level), row 0 nothing.",
+        f"_G_LEVELS = ({', '.join(map(repr, plan.table_levels))},)",
+    ]
+    if target == "jax":
+        lines.append(f"_G_LEVELS32 = ({', '.join(repr(_up32(v)) for v in plan.table_levels)},)")
+    n = len(plan.leaves)
+    lines += [f"_G_MIN = {rows([(0.0,) * n, *plan.table_min])}", f"_G_MAX = {rows([(1.0,) * n, *plan.table_max])}",
+              "", "", *_TABLE[target].rstrip("\n").split("\n")]
+    return lines
 
 
 def prelude(target: str, rounding: float) -> str:
@@ -262,21 +331,35 @@ def guarantees_source(spec, target: str, plan: GuaranteePlan | None = None) -> l
     how = ("Exact: the numbers of spec.bound(u), rounded outwards." if plan.exact else
            "A leaf is used both under ¬ and not, or reached twice: the first rounds of the propagation rules'\n"
            "    fixpoint (the siblings' ranges evaluated over the previous round's bounds), sound but possibly\n"
-           "    weaker than spec.bound(u).")
+           "    weaker than spec.bound(u)"
+           + (", each bound the stronger of theirs and spec.bound's own at the largest\n"
+              "    tabulated level ≤ u (_G_LEVELS; spec.bound(u) itself at those levels)."
+              if plan.table_levels else "."))
     body = ["y, out, margin = _g_begin(u)"]
     body += [_line(step, s) for step in plan.steps]
-    lows = [s["full"].format("y", "0.0") if v is None else s["floor"].format(f"{v} - margin", "0.0")
-            for v in plan.lower]
-    highs = [s["full"].format("y", "1.0") if v is None else s["ceil_at"].format(f"{v} + margin", "1.0")
-             for v in plan.upper]
-    if not lows:
+    if not plan.leaves:
         body.append("raise ValueError('this spec has no fulfillments')")
-    else:
+    elif not plan.table_levels:
+        lows = [s["full"].format("y", "0.0") if v is None else s["floor"].format(f"{v} - margin", "0.0")
+                for v in plan.lower]
+        highs = [s["full"].format("y", "1.0") if v is None else s["ceil_at"].format(f"{v} + margin", "1.0")
+                 for v in plan.upper]
         # + 0·y: a NaN level gives NaN bounds, and every bound is a function of u to autograd (gradient 0 where
         # it is constant) rather than a constant that cannot be differentiated.
         body.append("tie = 0.0 * y[..., None]")
         body.append(f"low = _g_cast({s['stack'].format('[' + ', '.join(lows) + ']')} + tie, out, True)")
         body.append(f"high = _g_cast({s['stack'].format('[' + ', '.join(highs) + ']')} + tie, out, False)")
+        body.append('return {"min": low, "max": high}')
+    else:
+        # Both the rounds' bounds and the table's are sound, so is the stronger of the two; then rounded outwards.
+        lows = [s["full"].format("y", "0.0") if v is None else v for v in plan.lower]
+        highs = [s["full"].format("y", "1.0") if v is None else v for v in plan.upper]
+        low = s["maximum"].format(s["stack"].format("[" + ", ".join(lows) + "]"), "t_low")
+        high = s["minimum"].format(s["stack"].format("[" + ", ".join(highs) + "]"), "t_high")
+        body.append("t_low, t_high = _g_table(u, y)")
+        body.append("tie = 0.0 * y[..., None]")
+        body.append(f"low = _g_cast({s['floor'].format(low + ' - margin', '0.0')} + tie, out, True)")
+        body.append(f"high = _g_cast({s['ceil_at'].format(high + ' + margin', '1.0')} + tie, out, False)")
         body.append('return {"min": low, "max": high}')
     lines = [
         "# " + "-" * 94 + " guarantees",
@@ -288,6 +371,7 @@ def guarantees_source(spec, target: str, plan: GuaranteePlan | None = None) -> l
         *begin.rstrip("\n").split("\n"),
         "",
         "",
+        *(line for line in _table_lines(plan, target) + ["", ""] if plan.table_levels),
         "def guarantees(u):",
         '    """What `utility ≥ u` implies per leaf: u (...) -> {"min": (..., n), "max": (..., n)} in LEAVES order.',
         "",

@@ -22,6 +22,16 @@ monotonicity never stronger); what it lacks is the rounds after `ROUNDS` and the
 repeated leaf is one number, so it may still be weaker. A leaf's min above its max at some round proves the
 level unreachable; the steps stay finite there (every value is clipped to [0, 1]).
 
+That branch and bound has no closed form, so a non-exact plan also carries a table: `spec.bound(y)`'s own numbers
+(one `Analysis`, built as `spec.bound` builds its own, for all the levels) at the levels `table_levels` picks —
+the multiples of 1/32 below `max_utility` and `max_utility` itself, coarser and then none for a larger spec, by
+its size (never by a clock). Utility ≥ u implies utility ≥ every tabulated level y_k ≤ u, so what the analysis
+proved at the largest such level holds at u too, and `guarantees(u)` takes per leaf the stronger of the rounds'
+bound and that row's: at least as strong as either, `spec.bound(u)` itself at the tabulated levels, a step
+function (gradient 0) between them. Each row is the strongest of those at or below its level, so the table is
+monotone even where the search's budget is not; a level the analysis proves unreachable gets the empty interval
+(min 1, max 0), the proof the rounds give where they find it.
+
 A requirement is carried clipped to [0, 1] (0 for "no lower bound", 1 for "no upper bound", which is what −inf
 and +inf mean for a value in [0, 1]), and levels above the utility's largest value `max_utility` are analysed at
 that value (no input reaches them: any bound is true, and the one at the top is the most useful).
@@ -31,8 +41,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 from .. import ir
+from .api import analyse_level
 from .graph import FormulaGraph
 from .inversions import INF, logaddexp, power_mean
 from .results import ROUNDING, TOLERANCE
@@ -57,6 +69,19 @@ MAX_DYNAMIC_OPERANDS = 8
 # sound, possibly weaker — and its generated module stays a small multiple of its size. The random specs of
 # benchmarks/guarantee_rounds.py have 5 steps in one round and 24 in four (means): never near it.
 MAX_PLAN_STEPS = 1000
+# The table of a non-exact plan: `spec.bound`'s own numbers (its branch and bound included) at the multiples of
+# 1/TABLE_RESOLUTION below max_utility and at max_utility, which `guarantees(u)` takes at the largest tabulated
+# level ≤ u. A power of two, so that every coarser table's levels are among a finer one's and 1/2, 1/4, 3/4 are
+# levels of all. Each level's analysis runs, per leaf and side, a witness search (coordinate ascent over the leaves
+# used both ways) and a branch and bound (over pieces of the leaf and of those leaves) of at most a fixed number of
+# evaluations of the whole graph, so a table costs at most a constant times its size, levels × nodes × leaves ×
+# (1 + leaves used both ways): the resolution is halved until that is at most TABLE_WORK, and a spec that needs a
+# resolution below TABLE_MIN_RESOLUTION gets no table (tests/test_limits.py's 60 lets). Measured
+# (benchmarks/guarantee_table.py) at up to about 2 ms of CPU per unit of size, so at most about a second per spec
+# per machine like ours, and most far less. Sizes, not seconds: the same spec always gets the same table.
+TABLE_RESOLUTION = 32
+TABLE_MIN_RESOLUTION = 8
+TABLE_WORK = 512
 
 OPS = {
     "pow": "S^(1/p) for S = n·T^p − e^rest, log-scaled (∧^p with p < 0; the operand's bound given the rest)",
@@ -107,14 +132,22 @@ class GuaranteePlan:
     max_utility: float
     exact: bool
     rounding: float = ROUNDING
+    # The table (non-exact plans; empty otherwise): levels y_1 < ... < y_K, and per level the analysis's least and
+    # greatest value of every leaf given utility ≥ y_k — monotone in k (each row the strongest of those at or
+    # below it), (1, 0) for every leaf where it proves no input reaches y_k.
+    table_levels: tuple[float, ...] = ()
+    table_min: tuple[tuple[float, ...], ...] = ()
+    table_max: tuple[tuple[float, ...], ...] = ()
 
 
 def guarantee_plan(spec) -> GuaranteePlan:
     """The plan of `spec.compile(...).guarantees(u)` for a `fplc.Spec` (every leaf over [0, 1], as `spec.bound`)."""
-    return plan_formula(spec.utility, spec.leaves)
+    return plan_formula(spec.utility, spec.leaves, spec.lets)
 
 
-def plan_formula(utility: ir.FormulaIR, leaves) -> GuaranteePlan:
+def plan_formula(utility: ir.FormulaIR, leaves, lets=None) -> GuaranteePlan:
+    """The plan for a bare formula whose `Leaf.index` values index `leaves`; `lets` (name -> `ir.Let`) are only
+    passed on to the analysis that a non-exact plan's table runs, as `spec.bound` passes them."""
     n_leaves = len(leaves)
     graph = FormulaGraph([utility], n_leaves)
     box = [(0.0, 1.0)] * n_leaves
@@ -130,7 +163,8 @@ def plan_formula(utility: ir.FormulaIR, leaves) -> GuaranteePlan:
             paths[kid] = min(2, paths[kid] + paths[nid])
     # One path to every leaf also means one polarity.
     exact = all(paths[nid] < 2 for nid in graph.leaf_node.values())
-    max_utility = min(1.0, Analysis(utility, leaves, {}, {}).maximise(box)[0])
+    top = Analysis(utility, leaves, {}, {}).maximise(box)[0]
+    max_utility = min(1.0, top)
 
     steps: list[Step] = []
     seen: dict[tuple, str] = {}  # equal steps (symmetric operands) are computed once
@@ -168,7 +202,54 @@ def plan_formula(utility: ir.FormulaIR, leaves) -> GuaranteePlan:
             if len(steps) > MAX_PLAN_STEPS:
                 break
             lower, upper = _further_round(graph, has_leaf, lo, hi, lower, upper, emit, combine)
-    return GuaranteePlan(tuple(leaves), tuple(steps), tuple(lower), tuple(upper), max_utility, exact)
+    table = ((), (), ())
+    levels = ()
+    if not exact:
+        polarity = graph.polarities()
+        both_ways = sum(len(polarity[nid]) == 2 for nid in graph.leaf_node.values())
+        levels = table_levels(max_utility, len(graph.nodes) * len(graph.leaf_node) * (1 + both_ways))
+    if levels:
+        table = _table(utility, tuple(leaves), tuple((lets or {}).items()), top, levels)
+    return GuaranteePlan(tuple(leaves), tuple(steps), tuple(lower), tuple(upper), max_utility, exact, ROUNDING,
+                         *table)
+
+
+def table_levels(max_utility: float, size: int) -> tuple[float, ...]:
+    """The levels a non-exact plan tabulates for a utility whose largest value is at most `max_utility`, `size`
+    its graph's nodes × leaves × (1 + leaves used both ways): the multiples of 1/r below max_utility and
+    max_utility itself, r the largest power of two ≤ TABLE_RESOLUTION with levels × size ≤ TABLE_WORK; none if
+    that r is below TABLE_MIN_RESOLUTION."""
+    resolution = TABLE_RESOLUTION
+    while resolution >= max(TABLE_MIN_RESOLUTION, 1) and max_utility > 0.0:
+        levels = tuple(k / resolution for k in range(1, resolution + 1) if k / resolution < max_utility)
+        levels += (max_utility,)
+        if len(levels) * size <= TABLE_WORK:
+            return levels
+        resolution //= 2
+    return ()
+
+
+@lru_cache(maxsize=64)  # one spec compiled for several libraries, or again, analyses once
+def _table(utility, leaves, lets, top, levels):
+    """(levels, min rows, max rows): `spec.bound(y)`'s numbers at every level (one analysis, as `spec.bound`'s:
+    the lets passed on, every leaf over [0, 1]; `top` the plan's maximum of the utility, the same where there
+    are no lets), each row made the strongest of those at or below its level."""
+    analysis = Analysis(utility, leaves, dict(lets), {})
+    if lets:
+        top = analysis.maximise(analysis.domain)[0]
+    mins, maxs = [], []
+    low, high = [0.0] * len(leaves), [1.0] * len(leaves)
+    for y in levels:
+        result = analyse_level(analysis, top, y, with_guarantees=False)
+        if result.feasible:
+            # utility ≥ u ≥ y also means utility ≥ every lower level: what those imply holds as well.
+            low = [max(a, result.leaves[name].min) for a, name in zip(low, leaves)]
+            high = [min(b, result.leaves[name].max) for b, name in zip(high, leaves)]
+        else:  # no input reaches y: every bound is true, and the empty interval says so (as the rounds' would)
+            low, high = [1.0] * len(leaves), [0.0] * len(leaves)
+        mins.append(tuple(low))
+        maxs.append(tuple(high))
+    return levels, tuple(mins), tuple(maxs)
 
 
 def _requirements(graph, has_leaf, emit, combine, operand_ranges, skip=None) -> dict:
