@@ -4,7 +4,8 @@ A non-exact plan (a leaf used both under ¬ and not, or reached twice) runs `fpl
 the propagation rules in the generated code, the siblings' ranges in round r the interval evaluation of their
 subtrees over round r − 1's leaf bounds. For random specs (`bound_soundness.random_spec`, the generator of the
 soundness benchmark) whose plan is not exact, this measures for R = 1 (the single round, as before) to
---max-rounds rounds:
+--max-rounds rounds, the rounds alone (the plan's table, `fplc.bounds.plan.TABLE_RESOLUTION`, turned off here;
+benchmarks/guarantee_table.py measures it):
 
 * the gain: of the gap between the one-round bound and `spec.bound(u)`'s, the fraction R rounds close (mean over
   the leaf bounds, lower and upper, with a one-round gap > 1e-6), at levels u = k/4 of each spec's MAX_UTILITY;
@@ -54,7 +55,8 @@ def main() -> None:
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     rounds = list(range(1, args.max_rounds + 1))
-    shipped = plan_module.ROUNDS
+    shipped, shipped_table = plan_module.ROUNDS, plan_module.TABLE_RESOLUTION
+    plan_module.TABLE_RESOLUTION = 0
     closed = {r: [] for r in rounds}
     reached = {r: 0 for r in rounds}
     overclaim = {r: 0.0 for r in rounds}
@@ -103,7 +105,7 @@ def main() -> None:
                         got = results[r][side][k, i]
                         closed[r].append(float(sign * (got - one) / gap))
                         reached[r] += int(sign * (want - got) <= 1e-6)
-    plan_module.ROUNDS = shipped
+    plan_module.ROUNDS, plan_module.TABLE_RESOLUTION = shipped, shipped_table
     if not used:
         sys.exit("no spec with a non-exact plan was drawn")
     table = []
