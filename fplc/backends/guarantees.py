@@ -339,24 +339,17 @@ def guarantees_source(spec, target: str, plan: GuaranteePlan | None = None) -> l
     body += [_line(step, s) for step in plan.steps]
     if not plan.leaves:
         body.append("raise ValueError('this spec has no fulfillments')")
-    elif not plan.table_levels:
-        lows = [s["full"].format("y", "0.0") if v is None else s["floor"].format(f"{v} - margin", "0.0")
-                for v in plan.lower]
-        highs = [s["full"].format("y", "1.0") if v is None else s["ceil_at"].format(f"{v} + margin", "1.0")
-                 for v in plan.upper]
-        # + 0·y: a NaN level gives NaN bounds, and every bound is a function of u to autograd (gradient 0 where
-        # it is constant) rather than a constant that cannot be differentiated.
-        body.append("tie = 0.0 * y[..., None]")
-        body.append(f"low = _g_cast({s['stack'].format('[' + ', '.join(lows) + ']')} + tie, out, True)")
-        body.append(f"high = _g_cast({s['stack'].format('[' + ', '.join(highs) + ']')} + tie, out, False)")
-        body.append('return {"min": low, "max": high}')
     else:
-        # Both the rounds' bounds and the table's are sound, so is the stronger of the two; then rounded outwards.
-        lows = [s["full"].format("y", "0.0") if v is None else v for v in plan.lower]
-        highs = [s["full"].format("y", "1.0") if v is None else v for v in plan.upper]
-        low = s["maximum"].format(s["stack"].format("[" + ", ".join(lows) + "]"), "t_low")
-        high = s["minimum"].format(s["stack"].format("[" + ", ".join(highs) + "]"), "t_high")
-        body.append("t_low, t_high = _g_table(u, y)")
+        low = s["stack"].format("[" + ", ".join(s["full"].format("y", "0.0") if v is None else v
+                                                 for v in plan.lower) + "]")
+        high = s["stack"].format("[" + ", ".join(s["full"].format("y", "1.0") if v is None else v
+                                                  for v in plan.upper) + "]")
+        if plan.table_levels:
+            # Both the rounds' bounds and the table's are sound, so is the stronger of the two.
+            body.append("t_low, t_high = _g_table(u, y)")
+            low, high = s["maximum"].format(low, "t_low"), s["minimum"].format(high, "t_high")
+        # Rounded outwards by the margin. + 0·y: a NaN level gives NaN bounds, and every bound is a function of u
+        # to autograd (gradient 0 where it is constant) rather than a constant that cannot be differentiated.
         body.append("tie = 0.0 * y[..., None]")
         body.append(f"low = _g_cast({s['floor'].format(low + ' - margin', '0.0')} + tie, out, True)")
         body.append(f"high = _g_cast({s['ceil_at'].format(high + ' + margin', '1.0')} + tie, out, False)")
@@ -371,7 +364,7 @@ def guarantees_source(spec, target: str, plan: GuaranteePlan | None = None) -> l
         *begin.rstrip("\n").split("\n"),
         "",
         "",
-        *(line for line in _table_lines(plan, target) + ["", ""] if plan.table_levels),
+        *(_table_lines(plan, target) + ["", ""] if plan.table_levels else []),
         "def guarantees(u):",
         '    """What `utility ≥ u` implies per leaf: u (...) -> {"min": (..., n), "max": (..., n)} in LEAVES order.',
         "",
