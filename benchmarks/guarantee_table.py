@@ -134,10 +134,10 @@ def main() -> None:
         sys.exit("no spec with a non-exact plan was drawn")
 
     both = fplc.load(ROOT / "docs/examples/both_ways.fpl")
+    both_with, both_without = _generate_ms(both.source)  # first: later compiles reuse the plan's cached table
     b_table = float(compile_spec(both, "numpy").guarantees(np.array([0.5]))["min"][0, 1])
     b_rounds = float(_without_table(lambda: compile_spec(fplc.load(ROOT / "docs/examples/both_ways.fpl"),
                                                          "numpy")).guarantees(np.array([0.5]))["min"][0, 1])
-    both_with, both_without = _generate_ms(both.source)
     from test_limits import doubling_lets  # noqa: E402  (tests/test_limits.py's large non-exact spec)
 
     large = doubling_lets(60)

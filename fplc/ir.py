@@ -37,8 +37,52 @@ class _Shared:
             object.__setattr__(self, "_hash", cached)
         return cached
 
+    def __eq__(self, other) -> bool:
+        if self is other:
+            return True
+        if type(other) is not type(self):
+            return NotImplemented
+        return _same(self, other)
+
+    def __ne__(self, other) -> bool:
+        equal = self.__eq__(other)
+        return equal if equal is NotImplemented else not equal
+
     def __reduce__(self):
         return type(self), tuple(getattr(self, f.name) for f in _fields(type(self)))
+
+
+def _same(a: _Shared, b: _Shared) -> bool:
+    """Structural equality of two composite nodes, in time linear in the size of the DAGs.
+
+    The dataclass `__eq__` compares field tuples recursively; Python's shortcut for identical objects keeps that
+    cheap inside one tree, but two equal trees built apart (the same spec parsed twice, as a cache keyed by nodes
+    sees) share no objects, and each shared let doubles the paths compared: 0.1 s at 18 lets, ~1.8x per level.
+    Here every pair of nodes is compared once, and the cached hashes reject most unequal pairs without a walk.
+    """
+    proven: set[tuple[int, int]] = set()
+    pending = [(a, b)]
+    while pending:
+        x, y = pending.pop()
+        if hash(x) != hash(y):
+            return False
+        for name in (f.name for f in _fields(type(x))):
+            left, right = getattr(x, name), getattr(y, name)
+            pairs = zip(left, right) if isinstance(left, tuple) else ((left, right),)
+            if isinstance(left, tuple) and (not isinstance(right, tuple) or len(left) != len(right)):
+                return False
+            for u, v in pairs:
+                if u is v:
+                    continue
+                if isinstance(u, _Shared):
+                    if type(u) is not type(v):
+                        return False
+                    if (id(u), id(v)) not in proven:
+                        proven.add((id(u), id(v)))
+                        pending.append((u, v))
+                elif u != v:
+                    return False
+    return True
 
 
 class _Atom:
@@ -247,5 +291,8 @@ def signal_names(node) -> frozenset[str]:
 
 # A dataclass that compares by value generates its own (uncached) __hash__ over the inherited one; put the
 # cached one back on every composite node.
+# The same for equality: the generated __eq__ walks every path of a DAG (see `_same`).
 for _cls in (Mean, Not, Offset, Emphasis, Let, Unary, Binary, Call):
     _cls.__hash__ = _Shared.__hash__  # type: ignore[method-assign]
+    _cls.__eq__ = _Shared.__eq__  # type: ignore[method-assign]
+    _cls.__ne__ = _Shared.__ne__  # type: ignore[method-assign]

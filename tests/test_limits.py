@@ -41,6 +41,21 @@ def test_lets_used_twice_cost_their_size_not_their_paths():
     assert float(result["l59"]) == pytest.approx(float(result["utility"]))
 
 
+def test_equal_dags_built_apart_compare_in_their_size_not_their_paths():
+    # Two parses share no objects, so Python's identity shortcut cannot help; caches keyed by nodes (the code
+    # generator's bounds) compare such trees when one spec is compiled twice in a process.
+    text = doubling_lets(60)
+    first, second = fplc.loads(text).utility, fplc.loads(text).utility
+    assert first is not second
+    start = time.perf_counter()
+    assert first == second and not (first != second) and hash(first) == hash(second)
+    deep = fplc.loads(text.replace("let l0 = a ∧^-1 b", "let l0 = a ∧^-2 b")).utility  # differs 60 lets down
+    assert first != deep and not (first == deep)
+    assert time.perf_counter() - start < 1.0  # the dataclass __eq__ walks 2^60 paths
+    for _ in range(2):  # the regression: generating the same text twice stalled on the second
+        generate_source(fplc.loads(text), "numpy")
+
+
 def test_a_chain_of_200_lets_is_a_located_error_not_a_recursion_error():
     with pytest.raises(fplc.SpecError) as caught:
         fplc.loads(chained_lets(200))

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 from .. import ir
 from .api import analyse_level
@@ -228,10 +229,7 @@ def table_levels(max_utility: float, size: int) -> tuple[float, ...]:
     return ()
 
 
-# Not memoised: a cache keyed by the IR compares equal trees by recursion, and a let used twice makes that
-# exponential in the nesting depth (a re-parsed spec of 18 doubling lets: 0.1 s per comparison, ~1.8x per
-# level; benchmarks/guarantee_table.py stalled on one such spec). A spec compiled for several libraries
-# analyses once per library.
+@lru_cache(maxsize=64)  # one spec compiled for several libraries, or again, analyses once
 def _table(utility, leaves, lets, top, levels):
     """(levels, min rows, max rows): `spec.bound(y)`'s numbers at every level (one analysis, as `spec.bound`'s:
     the lets passed on, every leaf over [0, 1]; `top` the plan's maximum of the utility, the same where there
