@@ -65,51 +65,36 @@ def sac_model(seed: int, steps: int):
     return model, params
 
 
-def score(scorer, act, episodes: int, seed: int) -> dict:
-    """Return, reward terms and spec utility of deterministic `act` (obs -> env action) on fixed episodes,
-    stepped on `scorer`'s adapter env (which reports the spec's signals and the env's info)."""
-    from fplc.runtime import train as training
+def score(scorer, act, episodes: int) -> dict:
+    """Return, reward terms and spec utility of deterministic `act` (obs -> env action) on the run seed's fixed
+    evaluation episodes, stepped on `scorer`'s evaluation env (which reports the spec's signals and the env's
+    info) by the trainer's own evaluation (`Trainer.evaluate_policy`)."""
+    terms: dict[str, float] = {}
 
-    env, fns = scorer.eval_env, scorer.fns
-    returns, utilities, terms = [], [], {}
-    for episode_seed in training.eval_seeds(seed, episodes):
-        obs = env.reset(seed=episode_seed)
-        total, r_sum, steps = 0.0, np.zeros(len(scorer.spec.leaves)), 0
-        while True:
-            result = env.step(act(obs))
-            total += result.reward
-            r_sum += fns.fulfillments(result.signals)
-            for name, value in result.info.items():
-                if name.startswith("reward_") and np.ndim(value) == 0:
-                    terms[name] = terms.get(name, 0.0) + float(value) / episodes
-            steps += 1
-            obs = result.obs
-            if result.terminated or result.truncated:
-                break
-        returns.append(total)
-        utilities.append(fns.utility(training.episode_mean(r_sum, steps, result.terminated, scorer.horizon)))
-    return {"return": float(np.mean(returns)), "utility": float(np.mean(utilities)),
+    def add_terms(result):
+        for name, value in result.info.items():
+            if name.startswith("reward_") and np.ndim(value) == 0:
+                terms[name] = terms.get(name, 0.0) + float(value) / episodes
+
+    returns, means = scorer.evaluate_policy(act, episodes, on_step=add_terms)
+    return {"return": float(np.mean(returns)), "utility": float(np.mean([scorer.fns.utility(m) for m in means])),
             "terms": {k: round(v, 3) for k, v in sorted(terms.items())}}
 
 
-def actor_gradient(trainer, episodes: int, seed: int) -> dict:
+def actor_gradient(trainer, episodes: int) -> dict:
     """The FPL actor's gradient at a = π(s), split by objective, along the direction that lowers torque."""
     import torch
 
-    from fplc.runtime import train as training
-
     learner, spec, gamma = trainer.learner, trainer.spec, trainer.config.gamma
     obs_rows, act_rows = [], []
-    for episode_seed in training.eval_seeds(seed, episodes):
-        obs = trainer.eval_env.reset(seed=episode_seed)
-        while True:
-            action = np.asarray(learner.act(obs), dtype=np.float32)
-            obs_rows.append(np.asarray(obs, dtype=np.float32))
-            act_rows.append(action)
-            result = trainer.eval_env.step(trainer.env_action(action))
-            obs = result.obs
-            if result.terminated or result.truncated:
-                break
+
+    def act(obs):  # the learner's deterministic policy on the evaluation episodes, recording where it acts
+        action = np.asarray(learner.act(obs), dtype=np.float32)
+        obs_rows.append(np.asarray(obs, dtype=np.float32))
+        act_rows.append(action)
+        return trainer.env_action(action)
+
+    trainer.evaluate_policy(act, episodes)
     S = torch.as_tensor(np.stack(obs_rows))
     A = torch.as_tensor(np.stack(act_rows)).requires_grad_(True)
     fq = learner.critic.q1(S, A)
@@ -157,14 +142,14 @@ def main(argv=None) -> int:
             row = {"arm": arm, "seed": seed, "steps": args.steps}
             if arm == "sac":
                 model, row["hyperparameters"] = sac_model(seed, args.steps)
-                row.update(score(scorer, lambda o: model.predict(o, deterministic=True)[0], args.episodes, seed))
+                row.update(score(scorer, lambda o: model.predict(o, deterministic=True)[0], args.episodes))
             else:
                 trainer = fplc_trainer(seed, args.steps, no_fpl=arm == "no-fpl")
                 trainer.run()
                 learner = trainer.learner
-                row.update(score(scorer, lambda o: trainer.env_action(learner.act(o)), args.episodes, seed))
+                row.update(score(scorer, lambda o: trainer.env_action(learner.act(o)), args.episodes))
                 if arm == "fpl":
-                    row["actor_gradient"] = actor_gradient(trainer, args.episodes, seed)
+                    row["actor_gradient"] = actor_gradient(trainer, args.episodes)
                 trainer.close()
             row["cpu_s"] = round(time.process_time() - start, 1)
             results.append(row)

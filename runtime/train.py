@@ -467,22 +467,8 @@ class Trainer:
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
         leaves = self.spec.leaves
-        returns, utilities, means = [], [], []
-        for episode_seed in eval_seeds(self.options.seed, self.config.eval_episodes):
-            obs = self.eval_env.reset(seed=episode_seed)
-            total, r_sum, steps = 0.0, np.zeros(len(leaves)), 0
-            while True:
-                result = self.eval_env.step(self.env_action(self.learner.act(obs)))
-                total += result.reward
-                r_sum += self.fns.fulfillments(result.signals)
-                steps += 1
-                obs = result.obs
-                if result.terminated or result.truncated:
-                    break
-            r_mean = episode_mean(r_sum, steps, result.terminated, self.horizon)
-            returns.append(total)
-            means.append(r_mean)
-            utilities.append(self.fns.utility(r_mean))
+        returns, means = self.evaluate_policy(lambda obs: self.env_action(self.learner.act(obs)))
+        utilities = [self.fns.utility(r_mean) for r_mean in means]
         mean_r = np.mean(means, axis=0)
         self.last_eval = {
             "eval/return": float(np.mean(returns)),
@@ -493,6 +479,30 @@ class Trainer:
         self.last_eval_step = self.step
         self._write_row("eval", {**self.last_eval, **self.guarantee_values(self.last_eval["eval/utility"])})
         return self.last_eval
+
+    def evaluate_policy(self, act, episodes: int | None = None, on_step=None) -> tuple[list[float], list[np.ndarray]]:
+        """Each evaluation episode's return and average fulfillment (`episode_mean`'s rule) for `act`, a
+        deterministic policy from observations to env actions (this run's learner, or any other: an SB3 model's
+        `predict`), on the run's fixed evaluation episodes (`eval_seeds`; `episodes` of them, the config's by
+        default). `on_step(result)`, if given, sees every step's `StepResult` (its `info` holds the env's own
+        reward terms). Changes nothing in the run: the evaluation env is the run's own."""
+        returns, means = [], []
+        for episode_seed in eval_seeds(self.options.seed, self.config.eval_episodes if episodes is None else episodes):
+            obs = self.eval_env.reset(seed=episode_seed)
+            total, r_sum, steps = 0.0, np.zeros(len(self.spec.leaves)), 0
+            while True:
+                result = self.eval_env.step(act(obs))
+                if on_step is not None:
+                    on_step(result)
+                total += result.reward
+                r_sum += self.fns.fulfillments(result.signals)
+                steps += 1
+                obs = result.obs
+                if result.terminated or result.truncated:
+                    break
+            returns.append(total)
+            means.append(episode_mean(r_sum, steps, result.terminated, self.horizon))
+        return returns, means
 
     def guarantee_values(self, utility: float) -> dict[str, float]:
         """What the spec guarantees every leaf at the level `utility` (the compiled spec's `guarantees(u)`): any

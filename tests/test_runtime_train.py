@@ -276,3 +276,19 @@ def test_a_run_begun_without_guarantee_columns_resumes_and_plots(tmp_path):
         assert all(None not in row for row in reader)  # no row has more fields than the header
     run = read_run(trainer.run_dir)
     assert list(run.eval["step"]) == [100.0, 200.0, 300.0] and not any(c.startswith("guarantee") for c in run.eval)
+
+
+def test_evaluate_policy_scores_any_policy_on_the_runs_evaluation_episodes(tmp_path):
+    # evaluate() is evaluate_policy() of the learner; another policy (here a constant torque) gets the same fixed
+    # episodes, and on_step sees every step of them.
+    trainer = new_trainer(tmp_path, steps=200, eval_every=200)
+    assert trainer.run() == "done"
+    logged = dict(trainer.last_eval)
+    returns, means = trainer.evaluate_policy(lambda obs: trainer.env_action(trainer.learner.act(obs)))
+    assert float(np.mean(returns)) == logged["eval/return"]
+    assert float(np.mean([trainer.fns.utility(m) for m in means])) == logged["eval/utility"]
+    seen = []
+    still, _ = trainer.evaluate_policy(lambda obs: np.zeros(1, dtype=np.float32), episodes=3, on_step=seen.append)
+    assert len(still) == 3 and len(seen) == 3 * 200  # Pendulum's time limit; no termination
+    assert sum(r.reward for r in seen) == pytest.approx(sum(still))
+    assert trainer.evaluate_policy(lambda obs: np.zeros(1, dtype=np.float32), episodes=3)[0] == still  # fixed seeds
