@@ -106,6 +106,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
                       "updates_per_step": 4},
     # Hopper: the shipped spec plus an emphasised `alive` objective (benchmarks/specs/hopper_alive.fpl says why)
     "fpl-crossq-alive": {"algo": "fpl-crossq", "spec": "benchmarks/specs/hopper_alive.fpl"},
+    # Reacher: the shipped spec ranks a torque-heavy policy above SAC's (benchmarks/reacher_tradeoff.py); does the
+    # learner reach the env's threshold when the spec prices torque as the env's reward does?
+    "fpl-sac-matched": {"algo": "fpl-sac", "spec": "benchmarks/specs/reacher_matched.fpl"},
+    "fpl-crossq-matched": {"algo": "fpl-crossq", "spec": "benchmarks/specs/reacher_matched.fpl"},
 }
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
