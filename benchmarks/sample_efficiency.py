@@ -110,6 +110,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # learner reach the env's threshold when the spec prices torque as the env's reward does?
     "fpl-sac-matched": {"algo": "fpl-sac", "spec": "benchmarks/specs/reacher_matched.fpl"},
     "fpl-crossq-matched": {"algo": "fpl-crossq", "spec": "benchmarks/specs/reacher_matched.fpl"},
+    # Hopper: fpl-sac settles on falling after ~150 of 1,000 steps with near-zero torque. With γ = 0.99 a fall at
+    # step 150 costs the discounted fulfillment only γ^150 = 0.22 of its future, while the episode's mean (and the
+    # env's return) charge all 850 lost steps: does a longer horizon (γ = 0.995: 0.47) make falling cost more?
+    "fpl-sac-g995": {"algo": "fpl-sac", "gamma": 0.995},
 }
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
