@@ -53,6 +53,16 @@ def _unary(name: str, doc: str, interval, numpy_name: str | None = None) -> Buil
                    f"{{lib}}.{name}({{0}})")
 
 
+def _angle(np, y, x):
+    """atan2 of real numbers: one angle whatever the sign bit of a zero. IEEE atan2 gives −π on the negative x axis
+    for y = −0 (π for +0), and ±0 or ±π at the origin by the zeros' signs, while the libraries disagree on those
+    signs (min(0, −0) is −0 in numpy and JAX, +0 in torch), so the same spec gave angles 2π apart. Here: π on the
+    negative x axis (the angle lies in (−π, π]) and 0 at the origin, as for +0 operands, in every library."""
+    r = np.arctan2(y, x)
+    r = np.where((r < 0) & (y == 0), r + 2 * np.pi, r)
+    return np.where((y == 0) & (x == 0), 0.0, r)
+
+
 def _smoothstep_interval(x: Interval, lo: Interval, hi: Interval) -> Interval:
     # smoothstep(x, a, b) = s(ramp(x, a, b)) with s(t) = t²(3 - 2t) non-decreasing on [0, 1]: the ramp's interval
     # (which also carries ramp's rule that a ≠ b) mapped through s at its ends.
@@ -87,8 +97,11 @@ _ENTRIES = (
     _unary("tanh", "the hyperbolic tangent, in (-1, 1)", ranges.tanh),
     _unary("sin", "the sine (radians)", ranges.sin),
     _unary("cos", "the cosine (radians)", ranges.cos),
-    Builtin("atan2", 2, 2, "atan2(y, x)", "the angle of the point (x, y), in [-pi, pi]", ranges.atan2,
-            lambda np, y, x: np.arctan2(y, x), "{atan2}({0}, {1})"),
+    Builtin("atan2", 2, 2, "atan2(y, x)", "the angle of the point (x, y), in (-pi, pi]; 0 at the origin",
+            ranges.atan2, _angle, "_angle({0}, {1})",
+            helper=("def _angle(y, x):\n    # atan2 of real numbers, whatever the sign bit of a zero (fplc.builtins._angle)\n"
+                    "    r = {atan2}(y, x)\n    r = {lib}.where((r < 0) & (y == 0), r + 2 * {lib}.pi, r)\n"
+                    "    return {lib}.where((y == 0) & (x == 0), 0.0, r)\n")),
     Builtin("min", 1, None, "min(x, y, …) or min(v)", "the least argument (or element of one vector)",
             ranges.minimum, lambda np, *xs: np.min(np.stack(np.broadcast_arrays(*xs)), axis=0), "{minimum}({0}, {1})",
             one_vector=_MIN_OF_VECTOR),

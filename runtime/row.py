@@ -106,6 +106,21 @@ def _ufunc(function):
     return call
 
 
+_arctan2 = _ufunc(np.arctan2)
+
+
+def _angle(y: float, x: float) -> float:
+    """The built-in atan2 (fplc.builtins' rule, which the compiled numpy code applies with np.where): π on the
+    negative x axis whatever the sign bit of y, 0 at the origin."""
+    r = _arctan2(y, x)
+    if y == 0:
+        if x == 0:
+            return 0.0
+        if r < 0:
+            return r + 2 * math.pi
+    return r
+
+
 def _sqrt(x):
     return math.sqrt(x)  # correctly rounded, as np.sqrt; x < 0 raises ValueError: the numpy row (NaN)
 
@@ -202,7 +217,7 @@ _GLOBALS: dict[str, Any] = {
     "_mn": _mn, "_mx": _mx, "_ramp": _ramp, "_computed": _computed, "_unit": _unit, "_pow": _pow,
     "_sqrt": _sqrt, "_and_min": _and_min, "_and_pow": _and_pow, "_Fallback": _Fallback, "_np_power": _np_power,
     "_exp": _ufunc(np.exp), "_log": _ufunc(np.log), "_tanh": _ufunc(np.tanh), "_sin": _ufunc(np.sin),
-    "_cos": _ufunc(np.cos), "_atan2": _ufunc(np.arctan2),
+    "_cos": _ufunc(np.cos), "_atan2": _angle,
     "_sum": _reduce(np.sum), "_mean": _reduce(np.mean), "_min1": _reduce(np.min), "_max1": _reduce(np.max),
     "_flat": _flat, "_scalar": _scalar, "_float": float, "_INF": math.inf, "_NAN": math.nan,
 }

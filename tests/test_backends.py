@@ -366,6 +366,14 @@ class Real:
     hi: float = math.inf
 
 
+def angle(y, x):
+    """The language's atan2: the angle of real numbers, whatever a zero's sign bit (π on the negative x axis, 0
+    at the origin); math.atan2 follows the sign bits (−π for y = −0, ±π or ±0 at the origin)."""
+    if y == 0:
+        return 0.0 if x == 0 else math.atan2(0.0, x)
+    return math.atan2(y, x)
+
+
 def _map(f, *args):
     sizes = {len(a) for a in args if isinstance(a, list)}
     if not sizes:
@@ -427,7 +435,7 @@ def reals(draw, scalars: list[str], vectors: dict[str, int], depth: int) -> Real
         return Real(f"({a.text}) / (1 + abs({b.text}))",
                     lambda env: _map(lambda x, y: x / (1 + abs(y)), a.value(env), b.value(env)), size)
     if kind == "atan2":
-        return Real(f"atan2({a.text}, {b.text})", lambda env: _map(math.atan2, a.value(env), b.value(env)), size)
+        return Real(f"atan2({a.text}, {b.text})", lambda env: _map(angle, a.value(env), b.value(env)), size)
     if kind == "minmax":
         func = draw(st.sampled_from(["min", "max"]))
         impl = min if func == "min" else max
@@ -529,3 +537,32 @@ def test_a_let_whose_body_was_already_computed_elsewhere_keeps_that_value(backen
     want = [float(spec.evaluate(fulfillments=dict(zip(spec.leaves, row)))["utility"]) for row in rows]
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-12)
     assert got[0] > 0
+
+
+def test_atan2_is_one_angle_whatever_the_sign_of_a_zero(library):
+    """Regression (found by the property test above): atan2(s, min(s, -s)) at s = 0 is atan2(0, min(0, −0)), and
+    min(0, −0) is −0 in numpy and JAX but +0 in torch, so IEEE atan2 gave π in one library and 0 in another. The
+    language's atan2 is a function of real numbers: π on the negative x axis, 0 at the origin, in every library,
+    the reference, the one-row evaluator and float32."""
+    spec = fplc.loads("signal y in [-1, 1]\nsignal x in [-1, 1]\n"
+                      "fulfillment a = (atan2(y, x) + pi) / (2 * pi)\n"
+                      "fulfillment b = (atan2(y, min(y, -y)) + pi) / (2 * pi)\nutility = a ∧ b\n")
+    y = np.array([0.0, -0.0, 0.0, -0.0, -0.0, 0.0, -0.0, 1e-30, -1e-30, 0.0])
+    x = np.array([-1.0, -1.0, 0.0, 0.0, -0.0, -0.0, 1.0, -1.0, -1.0, 1.0])
+    # the angle of (x, y): π on the negative x axis, 0 at the origin and on the positive axis; b's x is −|y|
+    angle = np.array([math.pi, math.pi, 0, 0, 0, 0, 0, math.pi, -math.pi, 0])
+    want = np.stack([(angle + math.pi) / (2 * math.pi), np.full(10, 0.5)], axis=-1)
+    want[7:9, 1] = [0.875, 0.125]  # atan2(±tiny, −tiny) = ±3π/4: away from zero, IEEE's own
+    reference = spec.evaluate(signals={"y": y, "x": x})["fulfillments"]
+    np.testing.assert_allclose(np.stack([reference["a"], reference["b"]], axis=-1), want, atol=1e-12)
+    compiled = spec.compile(library.name)
+    for dtype in (np.float64, np.float32):
+        got = library.numpy(compiled.fulfillments({"y": library.array(y.astype(dtype)),
+                                                    "x": library.array(x.astype(dtype))}))
+        tolerance = 1e-12 if got.dtype == np.float64 else 1e-6
+        np.testing.assert_allclose(got.astype(np.float64), want, atol=tolerance)
+    from fplc.runtime import row
+
+    one_row = row.build(spec, spec.compile("numpy"))
+    for k in range(len(y)):
+        assert one_row.fulfillments({"y": float(y[k]), "x": float(x[k])}) == pytest.approx(want[k], abs=1e-12)

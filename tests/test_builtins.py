@@ -25,7 +25,8 @@ from fplc.check import FUNCTIONS, REDUCTIONS
 _clip01 = lambda t: min(max(t, 0.0), 1.0)  # noqa: E731
 TEXTBOOK = {
     "abs": abs, "exp": math.exp, "log": math.log, "sqrt": math.sqrt, "tanh": math.tanh, "sin": math.sin,
-    "cos": math.cos, "atan2": math.atan2, "min": min, "max": max,
+    "cos": math.cos, "atan2": lambda y, x: (0.0 if x == 0 else math.atan2(0.0, x)) if y == 0 else math.atan2(y, x),
+    "min": min, "max": max,
     "clip": lambda x, lo, hi: min(max(x, lo), hi),
     "ramp": lambda x, lo, hi: _clip01((x - lo) / (hi - lo)),
     "bump": lambda x, c, w: math.exp(-(((x - c) / w) ** 2)),
