@@ -19,9 +19,15 @@ evaluation rule, `fplc.runtime.train.episode_mean`). For the FPL arm, the actor'
 a = π(s) is also split by objective (∂u/∂FQ_i · ∂FQ_i/∂a) and projected on the direction that lowers torque: which
 objective pulls the torque up, and whether the critic sees the torque's immediate price (1 − γ)·∂calm/∂a at all.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reacher_tradeoff.py --seeds 0 --steps 30000
+An arm `still` (zero torque on every step, no training) is the policy that does nothing: the floor a learner
+that settles on doing little sits at. `--spec` scores (and trains the FPL arms) on another spec with Reacher's
+signals, e.g. benchmarks/specs/reacher_matched.fpl.
 
-writes benchmarks/results/reacher_tradeoff.json and prints the table.
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reacher_tradeoff.py --seeds 0 --steps 30000
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/reacher_tradeoff.py --seeds 0 --steps 30000 --arms still,sac \
+        --spec benchmarks/specs/reacher_matched.fpl --out benchmarks/results/reacher_tradeoff_matched.json
+
+writes benchmarks/results/reacher_tradeoff.json (or --out) and prints the table.
 """
 
 from __future__ import annotations
@@ -41,13 +47,13 @@ OUT = ROOT / "benchmarks" / "results" / "reacher_tradeoff.json"
 ENV = "Reacher-v5"
 
 
-def fplc_trainer(seed: int, steps: int, no_fpl: bool, algo: str = "fpl-td3"):
+def fplc_trainer(seed: int, steps: int, no_fpl: bool, algo: str = "fpl-td3", spec: Path = SPEC):
     import fplc
     from fplc.runtime import train as training
 
-    options = training.RunOptions(spec_path=str(SPEC), env_id=ENV, steps=steps, seed=seed, no_fpl=no_fpl, algo=algo,
+    options = training.RunOptions(spec_path=str(spec), env_id=ENV, steps=steps, seed=seed, no_fpl=no_fpl, algo=algo,
                                   eval_every=max(steps, 1), checkpoint_every=0, checkpoint_seconds=0)
-    return training.start(options, fplc.load(SPEC), write=False)
+    return training.start(options, fplc.load(spec), write=False)
 
 
 def sac_model(seed: int, steps: int):
@@ -128,23 +134,31 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--arms", default="fpl,no-fpl,sac")
+    parser.add_argument("--arms", default="fpl,no-fpl,sac", help="any of fpl, no-fpl, sac, still")
     parser.add_argument("--out", default=str(OUT))
+    parser.add_argument("--spec", default=str(SPEC), help="the spec the FPL arms train on and every arm is scored by")
     args = parser.parse_args(argv)
+    unknown = set(args.arms.split(",")) - {"fpl", "no-fpl", "sac", "still"}
+    if unknown:
+        parser.error(f"unknown --arms {', '.join(sorted(unknown))}: choose from fpl, no-fpl, sac, still")
     import torch
 
     torch.set_num_threads(1)
     results = []
     for seed in [int(s) for s in args.seeds.split(",")]:
-        scorer = fplc_trainer(seed, 1, no_fpl=False)  # the adapter env and compiled spec every policy is scored by
+        spec_path = Path(args.spec).resolve()
+        # the adapter env and compiled spec every policy is scored by
+        scorer = fplc_trainer(seed, 1, no_fpl=False, spec=spec_path)
         for arm in args.arms.split(","):
             start = time.process_time()
             row = {"arm": arm, "seed": seed, "steps": args.steps}
-            if arm == "sac":
+            if arm == "still":
+                row.update(score(scorer, lambda o: np.zeros(2, dtype=np.float32), args.episodes))
+            elif arm == "sac":
                 model, row["hyperparameters"] = sac_model(seed, args.steps)
                 row.update(score(scorer, lambda o: model.predict(o, deterministic=True)[0], args.episodes))
             else:
-                trainer = fplc_trainer(seed, args.steps, no_fpl=arm == "no-fpl")
+                trainer = fplc_trainer(seed, args.steps, no_fpl=arm == "no-fpl", spec=spec_path)
                 trainer.run()
                 learner = trainer.learner
                 row.update(score(scorer, lambda o: trainer.env_action(learner.act(o)), args.episodes))
@@ -162,7 +176,7 @@ def main(argv=None) -> int:
                          if "immediate_norm_mean" in o else ""), flush=True)
         scorer.close()
     command = "benchmarks/reacher_tradeoff.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    Path(args.out).write_text(json.dumps({"command": command, "env": ENV, "spec": "specs/reacher.fpl",
+    Path(args.out).write_text(json.dumps({"command": command, "env": ENV, "spec": str(Path(args.spec).resolve().relative_to(ROOT)) if Path(args.spec).resolve().is_relative_to(ROOT) else args.spec,
                                           "results": results}, indent=1) + "\n")
     return 0
 
