@@ -176,7 +176,9 @@ def main(argv=None) -> int:
                          if "immediate_norm_mean" in o else ""), flush=True)
         scorer.close()
     command = "benchmarks/reacher_tradeoff.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    Path(args.out).write_text(json.dumps({"command": command, "env": ENV, "spec": str(Path(args.spec).resolve().relative_to(ROOT)) if Path(args.spec).resolve().is_relative_to(ROOT) else args.spec,
+    spec = Path(args.spec).resolve()
+    spec_name = str(spec.relative_to(ROOT)) if spec.is_relative_to(ROOT) else args.spec
+    Path(args.out).write_text(json.dumps({"command": command, "env": ENV, "spec": spec_name,
                                           "results": results}, indent=1) + "\n")
     return 0
 
