@@ -78,6 +78,7 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "fpl-sac-matched": "FPL-SAC, reacher_matched.fpl", "fpl-crossq-matched": "FPL-CrossQ, reacher_matched.fpl",
               "fpl-sac-g995": "FPL-SAC, γ = 0.995",
               "fpl-crossq-afv0": "FPL-CrossQ α_FV=0", "fpl-crossq-nofpl-afv0": "FPL-CrossQ --no-fpl α_FV=0",
+              "fpl-crossq-nofpl-sb3": "FPL-CrossQ --no-fpl α_FV=0, α₀=1 (sb3-contrib CrossQ's settings)",
               "bpg-utd4-quad": "BPG, 4 updates per step, 200 warm-up, benchmarks/specs/pendulum_quadratic.fpl"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
                   "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
@@ -86,7 +87,7 @@ ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg
                   "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale", "fpl-crossq-alive",
                   "bpg-utd4-tau97", "bpg-utd4-lr1e3", "fpl-td3-quad", "bpg-utd4-quad",
                   "fpl-td3-afv0", "fpl-sac-matched", "fpl-crossq-matched", "fpl-sac-g995",
-                  "fpl-crossq-afv0", "fpl-crossq-nofpl-afv0")
+                  "fpl-crossq-afv0", "fpl-crossq-nofpl-afv0", "fpl-crossq-nofpl-sb3")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {
