@@ -123,6 +123,9 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # ... and with sb3-contrib's initial temperature as well (α₀ = 1 in reward units; fpl-crossq's 0.1 is meant for
     # a [0, 1] utility): the fplc core with crossq-q256's settings, the last rung between --no-fpl and crossq-q256
     "fpl-crossq-nofpl-sb3": {"algo": "fpl-crossq", "no_fpl": True, "alpha_fv": 0.0, "alpha_init": 1.0},
+    # fpl-crossq --no-fpl-sb3 leaves the plateau on Hopper's seed 0 where --no-fpl does not: the spec's run with
+    # α₀ = 1 (entropy worth a full fulfillment per nat at the start, tuned down from there)
+    "fpl-crossq-a1": {"algo": "fpl-crossq", "alpha_init": 1.0},
 }
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
