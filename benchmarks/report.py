@@ -43,7 +43,8 @@ ALGO_ORDER = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "sac", "tqc", "crossq",
 # small-budget variant, whichever is faster per env), and each fplc core against its own --no-fpl arm.
 FPLC_LEARNERS = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "fpl-td3-start200", "fpl-sac-start200", "fpl-td3-linear",
                  "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale", "bpg-utd4-tau97",
-                 "bpg-utd4-lr1e3", "fpl-crossq-afv0", "fpl-crossq-a1")
+                 "bpg-utd4-lr1e3", "fpl-crossq-afv0", "fpl-crossq-a1",
+                 "fpl-sac-a1")
 BASELINES = ("sac", "tqc", "crossq", "ddpg", "sac-ls1k", "tqc-ls1k", "crossq-ls1k", "ddpg-ls1k", "crossq-q256")
 NOFPL_ARM = {"bpg": "bpg-nofpl", "fpl-td3": "fpl-td3-nofpl", "fpl-sac": "fpl-sac-nofpl",
              "fpl-crossq": "fpl-crossq-nofpl"}
@@ -79,7 +80,7 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "fpl-sac-g995": "FPL-SAC, γ = 0.995",
               "fpl-crossq-afv0": "FPL-CrossQ α_FV=0", "fpl-crossq-nofpl-afv0": "FPL-CrossQ --no-fpl α_FV=0",
               "fpl-crossq-nofpl-sb3": "FPL-CrossQ --no-fpl α_FV=0, α₀=1 (sb3-contrib CrossQ's settings)",
-              "fpl-crossq-a1": "FPL-CrossQ α₀=1",
+              "fpl-crossq-a1": "FPL-CrossQ α₀=1", "fpl-sac-a1": "FPL-SAC α₀=1",
               "bpg-utd4-quad": "BPG, 4 updates per step, 200 warm-up, benchmarks/specs/pendulum_quadratic.fpl"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
                   "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
@@ -89,7 +90,7 @@ ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg
                   "bpg-utd4-tau97", "bpg-utd4-lr1e3", "fpl-td3-quad", "bpg-utd4-quad",
                   "fpl-td3-afv0", "fpl-sac-matched", "fpl-crossq-matched", "fpl-sac-g995",
                   "fpl-crossq-afv0", "fpl-crossq-nofpl-afv0", "fpl-crossq-nofpl-sb3",
-                  "fpl-crossq-a1")
+                  "fpl-crossq-a1", "fpl-sac-a1")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {

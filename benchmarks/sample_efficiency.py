@@ -126,6 +126,7 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # fpl-crossq --no-fpl-sb3 leaves the plateau on Hopper's seed 0 where --no-fpl does not: the spec's run with
     # α₀ = 1 (entropy worth a full fulfillment per nat at the start, tuned down from there)
     "fpl-crossq-a1": {"algo": "fpl-crossq", "alpha_init": 1.0},
+    "fpl-sac-a1": {"algo": "fpl-sac", "alpha_init": 1.0},  # the same on the SAC core (fpl-sac seed 0: 346 at 60k)
 }
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
