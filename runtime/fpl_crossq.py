@@ -42,6 +42,14 @@ updates, the rest BatchRenorm's biased variance and rounding). The same --no-fpl
 α₀ × 1/(1 − γ) (`--reward-scale 100`) reached −147 at 4k. With "q", FPL on specs/pendulum.fpl, default settings:
 seed 0 −496 / −741 / −195 at 4k / 5k / 6k, seed 1 −747 / −134 / −138.
 The benchmark's numbers are in docs/benchmarks.md.
+
+The initial temperature and exploration (measured on Hopper-v5; the numbers are in docs/training.md, "Which
+learner"). With `alpha_init` = 0.1 (fpl-sac's reasoning: entropy must not swamp a [0, 1] utility) fpl-crossq
+first settles on a policy that dives forward and falls after ~150 steps, and stays there for thousands of steps
+or the whole run — with `--no-fpl` on the env's own reward as well, so the plateau is not the spec's alone.
+α₀ = 1 (sb3-contrib's CrossQ value; `--set alpha_init=1`) lets entropy dominate for the first few thousand
+steps, until log α's Adam has brought α down to where the target entropy holds it, and that early exploration is
+what leaves the plateau sooner. It is not the default: 0.1 is what the published numbers use on every env.
 """
 
 from __future__ import annotations
