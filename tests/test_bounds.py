@@ -321,6 +321,7 @@ def test_need_inverts_the_bound_exactly(p, n, value):
 @FAST
 @given(specs(max_leaves=3), st.floats(0.05, 0.95), st.sampled_from(["≥", "≤"]), st.integers(0, 2**32 - 1))
 @example("fulfillment f0\nutility = ((f0) ∧^-1 ((f0)^3))^2\n", 0.0625, "≥", 0)  # a draw: y = 2.4e-7, see below
+@example("fulfillment f0\nutility = (([f0]_0.1) ∧^-1 ((f0)^3))^2\n", 0.0625, "≥", 0)  # flatter still: see below
 def test_need_is_consistent_with_the_forward_analysis(text, value, relation, seed):
     spec = fplc.loads(text)
     leaf = spec.leaves[0]
@@ -347,12 +348,18 @@ def test_need_is_consistent_with_the_forward_analysis(text, value, relation, see
             if not holds(side(at)):
                 # Where the utility is flat in the leaf the two agree in utility, not in the leaf: the forward
                 # analysis stops refining once its witness is within 1e-9 of y in utility, and at y = 2.4e-7 of
-                # ((f0) ∧^-1 ((f0)^3))^2 (u ≈ 4·f0^6) that left f0 ≥ 0.0624999956 for 0.0625. Its witness, the
-                # input with the leaf at that bound, must then reach y to 1e-9 (evaluated independently).
+                # ((f0) ∧^-1 ((f0)^3))^2 (u ≈ 4·f0^6) that left f0 ≥ 0.0624999956 for 0.0625; with [f0]_0.1 in
+                # place of f0 (slope du/df0 ≈ 2.3e-5 there) f0 ≥ 0.06247 (a fresh draw). Its witness, the input with
+                # the leaf at that bound, must then reach y to 1e-9, and the same input with the leaf at `value`
+                # must score within that 1e-9 of it (both evaluated independently): a leaf gap the utility's
+                # tolerance explains, however flat the utility.
                 b = at[leaf]
                 witness = b.witness_min if relation == "≥" else b.witness_max
                 reached = float(spec.evaluate(fulfillments=dict(witness.leaves))["utility"])
-                assert reached >= answer.y - 1e-9 and abs(side(at) - value) <= 1e-6, (side(at), reached, answer.y)
+                at_value = float(spec.evaluate(fulfillments={**dict(witness.leaves), leaf: value})["utility"])
+                assert reached >= answer.y - 1e-9, (side(at), reached, answer.y)
+                assert abs(side(at) - value) <= 1e-6 or abs(at_value - reached) <= 1e-9 + 1e-12, (
+                    side(at), value, reached, at_value)
         if answer.method == "exact" and answer.y > 2e-6:
             below = spec.bound(answer.y - 1e-6)
             assert not below.feasible or not holds(side(below))  # and no smaller level does
