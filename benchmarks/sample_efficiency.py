@@ -114,8 +114,8 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # step 150 costs the discounted fulfillment only γ^150 = 0.22 of its future, while the episode's mean (and the
     # env's return) charge all 850 lost steps: does a longer horizon (γ = 0.995: 0.47) make falling cost more?
     "fpl-sac-g995": {"algo": "fpl-sac", "gamma": 0.995},
-    # Hopper: fpl-crossq --no-fpl (the env's reward, alive bonus included) sits on the same ~400 plateau, where
-    # sb3-contrib's CrossQ with the same widths and warm-up (crossq-q256) leaves it by 15k. The core's one FPL part
+    # Hopper: fpl-crossq --no-fpl (the env's reward, alive bonus included) sits on the same ~400 plateau on seed 0,
+    # where sb3-contrib's CrossQ with the same widths and warm-up (crossq-q256) left it by 15k. The core's one FPL part
     # left with --no-fpl is L_FV (the regression towards the observed discounted value of the acting policy,
     # α_FV = 0.75): without it, with the spec and with the env's reward.
     "fpl-crossq-afv0": {"algo": "fpl-crossq", "alpha_fv": 0.0},
