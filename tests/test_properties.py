@@ -2,6 +2,7 @@
 
 import math
 
+import mpmath
 import numpy as np
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -22,13 +23,37 @@ def utility(spec, leaves):
     return float(spec.evaluate({f"f{i}": v for i, v in enumerate(leaves)})["utility"])
 
 
+def exact_utility(spec, leaves) -> float:
+    """The naive reference in 60-digit arithmetic (mpmath): the real number both float64 evaluations approximate."""
+    with mpmath.workdps(60):
+        return float(reference.formula(spec.utility, [mpmath.mpf(x) for x in leaves]))
+
+
+def assert_matches_reference(spec, leaves):
+    """The interpreter against the naive reference: to 1e-9 where they agree that closely, and otherwise no further
+    from the exact value than 4x the naive float64 evaluation's own error. A formula can be ill-conditioned at an
+    input: in [((f0) ∨^-1 (f0))^0.5]_-0.5 at f0 = 1e-12, 1 − (1 − 1e-12) keeps four digits and the root doubles
+    their relative error, so both evaluations miss the exact 2e-6 by 1e-5 to 5e-5 (relative)."""
+    got, naive = utility(spec, leaves), reference.utility(spec, leaves)
+    if not math.isclose(got, naive, rel_tol=1e-9, abs_tol=1e-12):
+        exact = exact_utility(spec, leaves)
+        assert abs(got - exact) <= max(4 * abs(naive - exact), 1e-9 * abs(exact), 1e-12), (got, naive, exact)
+
+
 @FAST
 @given(st.data())
 def test_interpreter_matches_naive_reference(data):
     spec = fplc.loads(data.draw(specs()))
-    leaves = data.draw(leaf_values(len(spec.leaves)))
-    expected = reference.utility(spec, leaves)
-    assert math.isclose(utility(spec, leaves), expected, rel_tol=1e-9, abs_tol=1e-12)
+    assert_matches_reference(spec, data.draw(leaf_values(len(spec.leaves))))
+
+
+def test_interpreter_against_the_exact_value_where_the_formula_is_ill_conditioned():
+    # a fresh clone's hypothesis draw: the two float64 evaluations differ by 5e-5 (relative), the exact value is 2e-6
+    spec = fplc.loads("fulfillment f0\nutility = [((f0) ∨^-1 (f0))^0.5]_-0.5\n")
+    assert exact_utility(spec, [1e-12]) == 2e-06
+    assert not math.isclose(utility(spec, [1e-12]), reference.utility(spec, [1e-12]), rel_tol=1e-9)
+    assert_matches_reference(spec, [1e-12])
+    assert_matches_reference(spec, [0.25])
 
 
 @FAST
