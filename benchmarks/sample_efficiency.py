@@ -68,6 +68,9 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # and learning rates (3e-3) move 4x as fast per env step: slower targets, or smaller steps.
     "bpg-utd4-tau97": {"learning_starts": 200, "updates_per_step": 4, "polyak": 0.97},
     "bpg-utd4-lr1e3": {"learning_starts": 200, "updates_per_step": 4, "actor_lr": 1e-3, "critic_lr": 1e-3},
+    # ... or more of the same: 8 updates per env step with the authors' targets and learning rates. Pendulum's goal
+    # needs a median of 2k (0.67 of CrossQ's 3.0k), which bpg-utd4 gets on 5 of 10 seeds.
+    "bpg-utd8": {"learning_starts": 200, "updates_per_step": 8},
     # Reacher: is the gap to DDPG the authors' small actor and fast learning rates? The zoo DDPG's network sizes
     # and learning rate, with the env's reward (no FPL), with the shipped spec and with the experimental ones.
     "bpg-nofpl-ddpgnets": {"no_fpl": True, **_DDPG_NETS},
