@@ -131,6 +131,14 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     "fpl-crossq-a1": {"algo": "fpl-crossq", "alpha_init": 1.0},
     "fpl-sac-a1": {"algo": "fpl-sac", "alpha_init": 1.0},  # the same on the SAC core (fpl-sac seed 0: 346 at 60k)
 }
+# A spec's side file may set α₀ per learner (specs/hopper.train.toml gives fpl-crossq α₀ = 1, from fpl-crossq-a1's
+# runs). Every harness arm on the CrossQ core that does not choose α₀ itself states the learner's default, 0.1, so
+# that "fpl-crossq" keeps meaning the published default-settings arm and "fpl-crossq-a1" the α₀ = 1 one on every
+# env, whatever a side file says (tests/test_benchmark_report.py checks that 0.1 is FPLCrossQConfig's default).
+CROSSQ_DEFAULT_ALPHA_INIT = 0.1
+for _variant in BPG_VARIANTS.values():
+    if _variant.get("algo") == "fpl-crossq":
+        _variant.setdefault("alpha_init", CROSSQ_DEFAULT_ALPHA_INIT)
 FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # The baselines at their best for a 20k-60k-step race: the zoo's settings are tuned for million-step runs (10k
 # random warm-up steps on the MuJoCo envs and the lander). Each "-ls1k" variant is the zoo's entry with the fplc

@@ -228,6 +228,24 @@ def test_every_algorithm_and_variant_of_the_harness_has_a_report_label_and_an_ab
     assert set(harness.BPG_VARIANTS) <= set(report.ABLATION_ORDER)
 
 
+def test_crossq_arms_keep_their_temperature_whatever_the_side_file_says():
+    """specs/hopper.train.toml gives `fplc train --algo fpl-crossq` α₀ = 1 on Hopper; the harness's fpl-crossq arm
+    still runs the learner's default and fpl-crossq-a1 the α₀ = 1 setting (a trial's hyperparameters come after the
+    side file)."""
+    from fplc.runtime import train as training
+    from fplc.runtime.fpl_crossq import Config as FPLCrossQConfig
+
+    assert harness.CROSSQ_DEFAULT_ALPHA_INIT == FPLCrossQConfig().alpha_init
+    spec = ROOT / "specs" / "hopper.fpl"
+    user, _ = training.resolve_config(spec, "Hopper-v5", "fpl-crossq")
+    assert user.alpha_init == 1.0
+    for name, expected in (("fpl-crossq", FPLCrossQConfig().alpha_init), ("fpl-crossq-nofpl", 0.1),
+                           ("fpl-crossq-a1", 1.0)):
+        hyper = {k: v for k, v in harness.BPG_VARIANTS[name].items() if k not in ("algo", "spec", "no_fpl")}
+        config, _ = training.resolve_config(spec, "Hopper-v5", "fpl-crossq", None, hyper)
+        assert config.alpha_init == expected, name
+
+
 def test_interrupted_runs_count_with_their_crossing_or_as_failures():
     runs = [
         run(seed=0, means=(-100,)),
