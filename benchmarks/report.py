@@ -206,6 +206,53 @@ def ablation_rows(runs: list[dict], env: str) -> list[dict]:
 GOAL_MIN_SEEDS = 2
 
 
+def _harness():
+    """benchmarks/sample_efficiency.py as a module (benchmarks/ is a folder of scripts, not a package)."""
+    import importlib.util
+    import sys
+
+    name = "sample_efficiency"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / "sample_efficiency.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def same_as_zoo(algo: str, env: str) -> bool:
+    """A small-budget variant whose settings on `env` are the zoo entry's own (its warm-up is already at most 1k,
+    as on Pendulum): the zoo's runs are that variant's, so the report does not ask for it to be run."""
+    h = _harness()
+    base = h.BASELINE_VARIANTS.get(algo)
+    if base is None or algo in h.NARROW_CROSSQ or env not in h.HYPERPARAMS.get(base, {}):
+        return False
+    zoo = {"learning_starts": h.SB3_DEFAULT_WARMUP, **h.baseline_params(base, env)}
+    return h.baseline_params(algo, env) == zoo
+
+
+def baseline_candidates(runs: list[dict], env: str) -> list[str]:
+    """Every baseline variant of `env`'s headline row, as "label median (successes/runs)", fastest first; a variant
+    identical to its zoo entry is named with it, one with fewer than GOAL_MIN_SEEDS runs says so."""
+    threshold = THRESHOLDS[env][0]
+    items = []
+    for algo in BASELINES:
+        if same_as_zoo(algo, env):
+            continue
+        s = summarize(runs, env, algo, threshold)
+        twin = [v for v in BASELINES if v != algo and same_as_zoo(v, env) and _harness().BASELINE_VARIANTS[v] == algo]
+        label = ALGO_LABEL.get(algo, algo) + (" (= " + ", ".join(ALGO_LABEL.get(v, v) for v in twin) + ")"
+                                              if twin else "")
+        if s.n == 0 and algo in _harness().NARROW_CROSSQ:
+            continue  # a stand-in for one env's zoo CrossQ (Hopper's), not a variant of every env
+        if s.n >= GOAL_MIN_SEEDS:
+            items.append((s.median, f"{label} {format_steps(s.median, s.budget)} ({s.successes}/{s.n})"))
+        else:
+            items.append((math.inf, f"{label}: {s.n} run{'s' if s.n != 1 else ''}, not compared"))
+    return [text for _, text in sorted(items, key=lambda item: item[0])]
+
+
 def goal_rows(runs: list[dict], env: str) -> dict | None:
     """The issue's goal on one env: the best fplc learner's median steps to the headline threshold against the
     best baseline variant's (min over medians; a failure-median is +inf), each side among the variants with at
@@ -552,6 +599,9 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
                          f"| {format_steps(o.median, o.budget)} ({o.successes}/{o.n}) "
                          f"| {ALGO_LABEL.get(t.algo, t.algo)} | {format_steps(t.median, t.budget)} "
                          f"({t.successes}/{t.n}) | {ratio} |")
+        lines += ["", "The baseline variants each bar was chosen from (median steps to the headline threshold, "
+                  "successes/runs; the zoo's settings and the small-budget ones both):", ""]
+        lines += [f"- {g['env']}: " + "; ".join(baseline_candidates(runs, g["env"])) for g in goals]
     nofpl = [(env, row) for env in envs for row in nofpl_rows(runs, env)]
     if nofpl:
         lines += ["", "## Each core with and without FPL: the spec's utility", "",
@@ -593,7 +643,8 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
               "harness runs it unchanged); Hopper's CrossQ row here is `crossq-q256`, the same settings with 256-wide "
               "critics and a 1k warm-up, labelled as such. The lander's and Reacher's CrossQ use sb3-contrib's 1024-wide default "
               "critics (the zoo has no Reacher entry), about 10 env steps/s here; their throughput is in the "
-              "per-run table.", "",
+              "per-run table. `= zoo`: the small-budget variant's settings on that env are the zoo entry's (its "
+              "warm-up is already at most 1k), so the zoo's runs are its runs.", "",
               "| env | " + " | ".join(ALGO_LABEL[a] for a in ALGO_ORDER) + " |",
               "|---|" + "---|" * len(ALGO_ORDER)]
     for env in envs:
@@ -601,7 +652,8 @@ def markdown(runs: list[dict], envs: list[str], plots: list[Path], doc: Path = D
         for r in runs:
             if r["env"] == env and r.get("status") == "done":
                 counts[r["algo"]] += 1
-        lines.append(f"| {env} | " + " | ".join(str(counts[a]) for a in ALGO_ORDER) + " |")
+        lines.append(f"| {env} | " + " | ".join("= zoo" if same_as_zoo(a, env) else str(counts[a])
+                                               for a in ALGO_ORDER) + " |")
     return "\n".join(lines) + "\n"
 
 

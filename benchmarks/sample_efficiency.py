@@ -145,6 +145,7 @@ FPL_LEARNERS = ("fpl-td3", "fpl-sac", "fpl-crossq")
 # learners' warm-up (1,000 random steps) instead, where the zoo's is longer; both are run and the better one per
 # env is the bar (benchmarks/report.py).
 SMALL_BUDGET_WARMUP = 1000
+SB3_DEFAULT_WARMUP = 100  # learning_starts of SB3's SAC, DDPG and sb3-contrib's TQC, CrossQ where the zoo sets none
 BASELINE_VARIANTS: dict[str, str] = {f"{algo}-ls1k": algo for algo in ("sac", "tqc", "crossq", "ddpg")}
 # CrossQ that can run here on MuJoCo: the zoo's Hopper anchor (2048-wide critics) trains at 2.5 env steps per
 # CPU-second on this machine, so "crossq-q256" is sb3-contrib's CrossQ with the anchor's settings but 256-wide
@@ -269,7 +270,7 @@ def baseline_params(algo: str, env_id: str) -> dict:
     SB3's own default is 100, which the zoo's Pendulum entries keep)."""
     if algo in BASELINE_VARIANTS:
         params = dict(HYPERPARAMS[BASELINE_VARIANTS[algo]][env_id])
-        params["learning_starts"] = min(int(params.get("learning_starts", 100)), SMALL_BUDGET_WARMUP)
+        params["learning_starts"] = min(int(params.get("learning_starts", SB3_DEFAULT_WARMUP)), SMALL_BUDGET_WARMUP)
         if algo in NARROW_CROSSQ:
             params["policy_kwargs"] = {**params.get("policy_kwargs", {}), **NARROW_CROSSQ[algo]}
         return params

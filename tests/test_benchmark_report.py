@@ -228,6 +228,26 @@ def test_every_algorithm_and_variant_of_the_harness_has_a_report_label_and_an_ab
     assert set(harness.BPG_VARIANTS) <= set(report.ABLATION_ORDER)
 
 
+def test_small_budget_variants_identical_to_the_zoo_entry_are_its_runs():
+    # Pendulum's zoo SAC/TQC/CrossQ warm up for SB3's default 100 steps: capping at 1k changes nothing
+    assert report.same_as_zoo("sac-ls1k", "Pendulum-v1") and report.same_as_zoo("crossq-ls1k", "Pendulum-v1")
+    assert not report.same_as_zoo("ddpg-ls1k", "Pendulum-v1")  # the zoo's DDPG waits 10k steps there
+    assert not report.same_as_zoo("sac-ls1k", "LunarLanderContinuous-v3")
+    assert not report.same_as_zoo("crossq-q256", "Hopper-v5") and not report.same_as_zoo("sac", "Pendulum-v1")
+
+
+def test_goal_lists_every_baseline_variant_fastest_first():
+    runs = [run(env="LunarLanderContinuous-v3", algo=algo, seed=seed, means=means)
+            for algo, curves in (("crossq", ((0, 210), (0, 0, 220))), ("sac-ls1k", ((205,), (0, 230))),
+                                 ("tqc-ls1k", ((0, 0, 0, 201),)))
+            for seed, means in enumerate(curves)]
+    items = report.baseline_candidates(runs, "LunarLanderContinuous-v3")
+    assert items[0] == "SAC, 1k warm-up 1.5k (2/2)" and items[1] == "CrossQ 2.5k (2/2)"
+    assert "TQC, 1k warm-up: 1 run, not compared" in items
+    assert not any("256-wide" in item for item in items)  # Hopper's stand-in, not a lander variant
+    assert report.goal_rows(runs, "LunarLanderContinuous-v3") is None  # no fplc learner run: no goal row
+
+
 def test_crossq_arms_keep_their_temperature_whatever_the_side_file_says():
     """specs/hopper.train.toml gives `fplc train --algo fpl-crossq` α₀ = 1 on Hopper; the harness's fpl-crossq arm
     still runs the learner's default and fpl-crossq-a1 the α₀ = 1 setting (a trial's hyperparameters come after the
