@@ -519,9 +519,41 @@ def _check_fulfillments(library, data):
             computed = value(env)
             plain += computed if isinstance(computed, list) else [computed]
         np.testing.assert_allclose(result[r], plain, rtol=max(tolerance, 1e-9), atol=max(tolerance, 1e-9))
+    _check_utility_on_the_librarys_fulfillments(spec, library, compiled, result, tolerance)
+
+
+def _check_utility_on_the_librarys_fulfillments(spec, library, compiled, result, tolerance):
+    """The compiled utility against the reference's, both given the library's own fulfillments. Not against the
+    reference's utility of the reference's fulfillments: a fulfillment that is 1 ulp above 0 in one library and
+    exactly 0 in another (torch's sin(π/4) is 1 ulp above numpy's) is a difference of 1e-16, which ∧^0 (a square
+    root at 0) turns into 1e-8; that is the utility's conditioning, not a wrong result."""
+    rows = result.shape[0]
+    columns: dict[str, list[int]] = {}
+    for j, leaf in enumerate(spec.leaves):
+        columns.setdefault(leaf.split("[")[0], []).append(j)
+    supplied = {name: result[:, idx] if "[" in spec.leaves[idx[0]] else result[:, idx[0]]
+                for name, idx in columns.items()}
+    expected = spec.evaluate(fulfillments=supplied)["utility"]
     utility = library.numpy(compiled.utility(library.array(np.ascontiguousarray(result))))
-    np.testing.assert_allclose(np.broadcast_to(utility, (rows,)), np.broadcast_to(reference["utility"], (rows,)),
+    np.testing.assert_allclose(np.broadcast_to(utility, (rows,)), np.broadcast_to(expected, (rows,)),
                                rtol=max(tolerance, 1e-12), atol=max(tolerance, 1e-14))
+
+
+def test_a_one_ulp_difference_in_a_fulfillment_at_zero_is_the_utilitys_conditioning(library):
+    """A fresh clone's draw: at s0 = 2, g1 = sqrt(0.5) − sin(π/4) is 1.1e-16 in numpy and 0 in torch and JAX (their
+    sin is 1 ulp higher), and g0 ∧^0 g1 = sqrt(g1) is 1.05e-8 against 0. Each library's fulfillments are within
+    1e-12 of the reference's, and each library's utility is the reference's on its own fulfillments."""
+    spec, _ = fplc.check_text("signal s0 in [-2.0, 2.0]\nfulfillment g0 = ramp(s0, 0.0, 1.0)\n"
+                              "fulfillment g1 = clip((sqrt(abs(clip(s0, -1, 0.5)))) - (sin(atan2(s0, s0))), 0, 1)\n"
+                              "utility = g0 ∧^0 g1\n")
+    compiled = spec.compile(library.name)
+    values = np.array([-2.0, -2.0, 2.0])
+    result = library.numpy(compiled.fulfillments({"s0": library.array(values)}))
+    reference = spec.evaluate(signals={"s0": values})
+    np.testing.assert_allclose(result, np.stack([reference["fulfillments"]["g0"], reference["fulfillments"]["g1"]],
+                                                axis=-1), rtol=1e-12, atol=1e-12)
+    assert 0.0 <= result[2, 1] <= 2.3e-16
+    _check_utility_on_the_librarys_fulfillments(spec, library, compiled, result, 1e-12)
 
 
 @pytest.mark.parametrize("backend", ["numpy", "torch", "jax"])
