@@ -249,7 +249,8 @@ def baseline_candidates(runs: list[dict], env: str) -> list[str]:
         if s.n >= GOAL_MIN_SEEDS:
             items.append((s.median, f"{label} {format_steps(s.median, s.budget)} ({s.successes}/{s.n})"))
         else:
-            items.append((math.inf, f"{label}: {s.n} run{'s' if s.n != 1 else ''}, not compared"))
+            one = f" ({format_steps(s.median, s.budget)})" if s.n == 1 else ""
+            items.append((math.inf, f"{label}: {s.n} run{'s' if s.n != 1 else ''}{one}, not compared"))
     return [text for _, text in sorted(items, key=lambda item: item[0])]
 
 

@@ -243,7 +243,7 @@ def test_goal_lists_every_baseline_variant_fastest_first():
             for seed, means in enumerate(curves)]
     items = report.baseline_candidates(runs, "LunarLanderContinuous-v3")
     assert items[0] == "SAC, 1k warm-up 1.5k (2/2)" and items[1] == "CrossQ 2.5k (2/2)"
-    assert "TQC, 1k warm-up: 1 run, not compared" in items
+    assert "TQC, 1k warm-up: 1 run (4.0k), not compared" in items
     assert not any("256-wide" in item for item in items)  # Hopper's stand-in, not a lander variant
     assert report.goal_rows(runs, "LunarLanderContinuous-v3") is None  # no fplc learner run: no goal row
 
