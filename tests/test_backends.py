@@ -503,6 +503,8 @@ def _check_fulfillments(library, data):
         shape = (rows,) if size is None else (rows, size)
         values[name] = np.array(data.draw(st.lists(point, min_size=math.prod(shape), max_size=math.prod(shape))))
         values[name] = values[name].reshape(shape)
+        if library.name == "jax":  # XLA on CPU flushes subnormals to zero (docs/numerics.md): so does the reference
+            values[name] = np.where(np.abs(values[name]) < np.finfo(np.float64).tiny, 0.0, values[name])
     compiled = spec.compile(library.name)
     result = library.numpy(compiled.fulfillments({k: library.array(v) for k, v in values.items()}))
     reference = spec.evaluate(signals=values)
@@ -537,6 +539,22 @@ def _check_utility_on_the_librarys_fulfillments(spec, library, compiled, result,
     utility = library.numpy(compiled.utility(library.array(np.ascontiguousarray(result))))
     np.testing.assert_allclose(np.broadcast_to(utility, (rows,)), np.broadcast_to(expected, (rows,)),
                                rtol=max(tolerance, 1e-12), atol=max(tolerance, 1e-14))
+
+
+def test_a_subnormal_signal_is_a_zero_under_jax_and_itself_elsewhere(library):
+    """A fresh clone's draw: atan2(s0, 0) at s0 = 5e-324 is π/2 (bump: 0.7508); JAX (XLA on CPU) flushes the
+    subnormal to zero and gives atan2(0, 0) = 0, the origin's value (bump: 0.9394). numpy and torch keep it."""
+    spec, _ = fplc.check_text("signal s0 in [-2.0, 2.0]\nfulfillment g0 = bump(atan2(s0, (0.5) - (0.5)), 0.5, 2)\n"
+                              "utility = g0\n")
+    compiled = spec.compile(library.name)
+    tiny = np.array([5e-324, 0.0])
+    result = library.numpy(compiled.fulfillments({"s0": library.array(tiny)}))[:, 0]
+    at_zero = spec.evaluate(signals={"s0": np.array([0.0])})["fulfillments"]["g0"][0]
+    if library.name == "jax":
+        np.testing.assert_allclose(result, [at_zero, at_zero], rtol=1e-12)
+    else:
+        np.testing.assert_allclose(result, spec.evaluate(signals={"s0": tiny})["fulfillments"]["g0"], rtol=1e-12)
+        assert abs(result[0] - at_zero) > 0.1
 
 
 def test_a_one_ulp_difference_in_a_fulfillment_at_zero_is_the_utilitys_conditioning(library):
