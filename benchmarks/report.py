@@ -235,17 +235,18 @@ def same_as_zoo(algo: str, env: str) -> bool:
 def baseline_candidates(runs: list[dict], env: str) -> list[str]:
     """Every baseline variant of `env`'s headline row, as "label median (successes/runs)", fastest first; a variant
     identical to its zoo entry is named with it, one with fewer than GOAL_MIN_SEEDS runs says so."""
+    h = _harness()
     threshold = THRESHOLDS[env][0]
+    identical = [v for v in BASELINES if same_as_zoo(v, env)]
     items = []
     for algo in BASELINES:
-        if same_as_zoo(algo, env):
+        if algo in identical:
             continue
         s = summarize(runs, env, algo, threshold)
-        twin = [v for v in BASELINES if v != algo and same_as_zoo(v, env) and _harness().BASELINE_VARIANTS[v] == algo]
-        label = ALGO_LABEL.get(algo, algo) + (" (= " + ", ".join(ALGO_LABEL.get(v, v) for v in twin) + ")"
-                                              if twin else "")
-        if s.n == 0 and algo in _harness().NARROW_CROSSQ:
+        if s.n == 0 and algo in h.NARROW_CROSSQ:
             continue  # a stand-in for one env's zoo CrossQ (Hopper's), not a variant of every env
+        twins = [ALGO_LABEL.get(v, v) for v in identical if h.BASELINE_VARIANTS[v] == algo]
+        label = ALGO_LABEL.get(algo, algo) + (f" (= {', '.join(twins)})" if twins else "")
         if s.n >= GOAL_MIN_SEEDS:
             items.append((s.median, f"{label} {format_steps(s.median, s.budget)} ({s.successes}/{s.n})"))
         else:

@@ -530,11 +530,8 @@ def _check_utility_on_the_librarys_fulfillments(spec, library, compiled, result,
     exactly 0 in another (torch's sin(π/4) is 1 ulp above numpy's) is a difference of 1e-16, which ∧^0 (a square
     root at 0) turns into 1e-8; that is the utility's conditioning, not a wrong result."""
     rows = result.shape[0]
-    columns: dict[str, list[int]] = {}
-    for j, leaf in enumerate(spec.leaves):
-        columns.setdefault(leaf.split("[")[0], []).append(j)
-    supplied = {name: result[:, idx] if "[" in spec.leaves[idx[0]] else result[:, idx[0]]
-                for name, idx in columns.items()}
+    supplied = {name: result[:, f.leaf_start] if f.size is None else result[:, f.leaf_start:f.leaf_start + f.size]
+                for name, f in spec.fulfillments.items()}
     expected = spec.evaluate(fulfillments=supplied)["utility"]
     utility = library.numpy(compiled.utility(library.array(np.ascontiguousarray(result))))
     np.testing.assert_allclose(np.broadcast_to(utility, (rows,)), np.broadcast_to(expected, (rows,)),
