@@ -49,7 +49,8 @@ first settles on a policy that dives forward and falls after ~150 steps, and sta
 or the whole run — with `--no-fpl` on the env's own reward as well, so the plateau is not the spec's alone.
 α₀ = 1 (sb3-contrib's CrossQ value; `--set alpha_init=1`) lets entropy dominate for the first few thousand
 steps, until log α's Adam has brought α down to where the target entropy holds it, and that early exploration is
-what leaves the plateau sooner. It is not the default: 0.1 is what the published numbers use on every env.
+what leaves the plateau sooner. It is not the learner's default (on Pendulum it costs steps): specs/hopper.train.toml
+sets it for Hopper, and the benchmark's `fpl-crossq` rows use 0.1 on every env.
 """
 
 from __future__ import annotations
