@@ -212,14 +212,23 @@ def test_resume_skips_finished_trials_and_continues_interrupted_ones(tmp_path):
         driver.plan(changed, out, resume=True)
 
 
-def test_a_baseline_runs_as_a_trial(tmp_path):
+def test_a_baseline_runs_as_a_trial(tmp_path, monkeypatch):
     pytest.importorskip("stable_baselines3")
+    import tempfile
+
+    # SB3 makes an empty folder tempdir/SB3-<date> for every learn() without a logger of the caller's: a trial
+    # sets its own, so a sweep leaves nothing in the user's temporary directory.
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     path = small(tmp_path, learner='"sb3:td3"', seeds="[0]", extra="noise_std = 0.1\nlearning_starts = 100\n")
     trial = read(path).trials[0]
     state = trial_mod.run(trial, tmp_path / "t")
     assert state["status"] == "done", (tmp_path / "t" / "log.txt").read_text()
     evals = report.read_evals(Path(state["run_dir"]) / "metrics.csv")
     assert [e[0] for e in evals] == [100, 200] and all(math.isfinite(e[1]) for e in evals)
+    assert list(scratch.iterdir()) == []
 
 
 # ---------------------------------------------------------------------------------------------- the report
