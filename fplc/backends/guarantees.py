@@ -205,13 +205,19 @@ def _g_table(u, y):
     return np.asarray(_G_MIN)[k], np.asarray(_G_MAX)[k]
 ''',
     "torch": '''\
+_G_TENSORS = {}  # device -> (levels, min rows, max rows): made once per device, not on every call
+
+
 def _g_table(u, y):
     """The tabulated bounds (min, max) at the largest tabulated level ≤ u: (..., n) each."""
     c = torch.clamp(torch.as_tensor(u).detach().to(y.device, torch.float64), 0.0, MAX_UTILITY)
-    levels = torch.tensor(_G_LEVELS, dtype=torch.float64, device=y.device)
+    tensors = _G_TENSORS.get(y.device)
+    if tensors is None:
+        tensors = _G_TENSORS[y.device] = tuple(torch.tensor(t, dtype=torch.float64, device=y.device)
+                                               for t in (_G_LEVELS, _G_MIN, _G_MAX))
+    levels, low, high = tensors
     k = torch.searchsorted(levels, c.reshape(-1).contiguous(), right=True).reshape(c.shape)
-    low = torch.tensor(_G_MIN, dtype=torch.float64, device=y.device)
-    return low[k], torch.tensor(_G_MAX, dtype=torch.float64, device=y.device)[k]
+    return low[k], high[k]
 ''',
     "jax": '''\
 def _g_table(u, y):
