@@ -146,8 +146,9 @@ def test_episode_summary_at_the_last_step():
     assert summary["utility_of_mean"] == pytest.approx(float(spec.evaluate(fulfillments=summary["mean"])["utility"]))
 
 
-def test_sb3_says_to_use_the_scalarized_wrapper():
+def test_sb3_says_to_use_the_scalarized_wrapper(tmp_path, monkeypatch):
     sb3 = pytest.importorskip("stable_baselines3")
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))  # learn() without a logger makes its folder here, not in /tmp
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.monitor import Monitor
 
