@@ -312,6 +312,9 @@ class SB3Learner:
             self.model = DDPG("MlpPolicy", env, **kwargs)
         else:
             self.model = SAC("MlpPolicy", env, **kwargs)
+        from stable_baselines3.common.logger import Logger
+
+        self.model.set_logger(Logger(folder=None, output_formats=[]))  # no tempdir/SB3-<date> folder per learn()
 
     def warm_up(self) -> None:
         self.model.learn(WARMUP + 50)
