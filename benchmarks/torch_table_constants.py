@@ -23,7 +23,6 @@ import torch
 
 import fplc
 from fplc.backends import generate_source
-from fplc.backends import guarantees as guarantee_code
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULT = ROOT / "benchmarks" / "results" / "torch_table_constants.json"
@@ -39,6 +38,20 @@ def _g_table(u, y):
     low = torch.tensor(_G_MIN, dtype=torch.float64, device=y.device)
     return low[k], torch.tensor(_G_MAX, dtype=torch.float64, device=y.device)[k]
 '''
+
+
+def _function(source: str, name: str) -> str:
+    """The text of the top-level function `name` in a generated module: its `def` line and its indented body."""
+    lines = source.splitlines(keepends=True)
+    start = next((i for i, line in enumerate(lines) if line.startswith(f"def {name}(")), None)
+    if start is None:
+        return ""
+    end = start + 1
+    while end < len(lines) and (lines[end].startswith("    ") or not lines[end].strip()):
+        end += 1
+    while not lines[end - 1].strip():  # the blank lines after the body belong to the module
+        end -= 1
+    return "".join(lines[start:end])
 
 
 def _module(source: str) -> types.ModuleType:
@@ -58,10 +71,10 @@ def _cpu_per_call(fn, u, calls: int) -> float:
 def main(calls: int, rounds: int) -> dict:
     torch.set_num_threads(1)
     shipped = generate_source(fplc.load(SPEC), "torch")
-    table = guarantee_code._TABLE["torch"]
-    if table not in shipped:
+    table = _function(shipped, "_g_table")
+    if not table:
         raise SystemExit(f"{SPEC}: its torch module has no guarantee table; pick a spec whose plan is not exact")
-    modules = {"per_call": _module(shipped.replace(table, PER_CALL)), "cached": _module(shipped)}
+    modules = {"per_call": _module(shipped.replace(table, PER_CALL.rstrip("\n") + "\n")), "cached": _module(shipped)}
     rows = []
     for batch in (1, 256):
         u = torch.rand(batch, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 0.9
