@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 import re
 import subprocess
 import sys
@@ -94,7 +95,10 @@ def run_docstring_command(name: str, tmp_path: Path, timeout: float = 300) -> su
     args = commands[0].split()
     args[args.index("-o") + 1] = str(tmp_path / Path(args[args.index("-o") + 1]).name)
     assert args[0] == ".venv/bin/python"
-    return subprocess.run([sys.executable, *args[1:]], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    # SB3's learn() without a logger makes a folder tempdir/SB3-<date>: here, under tmp_path, not in /tmp.
+    env = {**os.environ, "SB3_LOGDIR": str(tmp_path / "sb3-log")}
+    return subprocess.run([sys.executable, *args[1:]], cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+                          env=env)
 
 
 def test_toy_example_runs_by_its_docstring_command(tmp_path):
