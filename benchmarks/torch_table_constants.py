@@ -88,8 +88,9 @@ def main(calls: int, rounds: int) -> dict:
         rows.append({"batch": batch, "us_per_call_per_call": seconds["per_call"] * 1e6,
                      "us_per_call_cached": seconds["cached"] * 1e6,
                      "ratio_cached_to_per_call": seconds["cached"] / seconds["per_call"], "identical": identical})
-        print(f"batch {batch:3d}: per call {seconds['per_call'] * 1e6:.0f} µs, cached {seconds['cached'] * 1e6:.0f} µs,"
-              f" ratio {seconds['cached'] / seconds['per_call']:.2f}, identical {identical}")
+        print(f"batch {batch:3d}: per call {seconds['per_call'] * 1e6:.0f} µs, "
+              f"cached {seconds['cached'] * 1e6:.0f} µs, ratio {seconds['cached'] / seconds['per_call']:.2f}, "
+              f"identical {identical}")
     result = {"spec": str(SPEC.relative_to(ROOT)), "calls": calls, "rounds": rounds, "torch": torch.__version__,
               "rows": rows}
     RESULT.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
