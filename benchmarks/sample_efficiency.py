@@ -72,7 +72,7 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # needs a median of 2k (0.67 of CrossQ's 3.0k), which bpg-utd4 gets on 5 of 10 seeds.
     "bpg-utd8": {"learning_starts": 200, "updates_per_step": 8},
     # ... or exploration: the slow seeds' evaluation episodes split into two returns, about -120 and about -235 (a
-    # swing-up that takes one more swing on some starts), unchanged for up to 11k steps (seed 8), while BPG's
+    # swing-up that takes one more swing on some starts), within 7.5 for 11k steps (seed 8), while BPG's
     # parameter noise σ(1 - u) shrinks as the utility rises. Four times the authors' σ = 0.05.
     "bpg-utd4-noise4": {"learning_starts": 200, "updates_per_step": 4, "param_noise": 0.2},
     # Reacher: is the gap to DDPG the authors' small actor and fast learning rates? The zoo DDPG's network sizes
