@@ -23,11 +23,11 @@ import numpy as np
 import torch
 import torch.distributions as distributions
 from sb3_contrib import CrossQ
-from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 import fplc.runtime.fpl_crossq as fc
 from fplc.runtime.learner import Problem
+from fplc.sweep.sb3 import silence_logger
 
 GAMMA, BATCH, N_DATA = 0.99, 256, 4000
 
@@ -113,7 +113,7 @@ def main(policy_delay: int, updates: int, q_scale: bool) -> None:
     rng = np.random.default_rng(0)
     data = pendulum_data(rng)
     model.replay_buffer = buffer = FixedBatches(data)
-    model.set_logger(Logger(folder=None, output_formats=[]))  # train() records to it; it writes nothing
+    silence_logger(model)  # train() records to it; it writes nothing
     probe_obs, probe_action = torch.as_tensor(data["obs"][:64]), torch.as_tensor(data["action"][:64])
     value_scale = 1.0 if q_scale else 1.0 - GAMMA  # sb3's Q × this is what fpl-crossq's critic should output
 

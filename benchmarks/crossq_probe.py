@@ -30,9 +30,9 @@ def sb3(steps: int, learning_starts: int, seed: int) -> None:
     torch.set_num_threads(1)
     model = CrossQ("MlpPolicy", gym.make("Pendulum-v1"), learning_starts=learning_starts, policy_delay=2,
                    policy_kwargs=dict(net_arch=[256, 256]), seed=seed)  # the zoo's Pendulum entry
-    from stable_baselines3.common.logger import Logger
+    from fplc.sweep.sb3 import silence_logger
 
-    model.set_logger(Logger(folder=None, output_formats=[]))  # no tempdir/SB3-<date> folder per learn()
+    silence_logger(model)  # no tempdir/SB3-<date> folder per learn()
     for k in range(steps // 1000):
         model.learn(1000, reset_num_timesteps=False)
         env, returns = gym.make("Pendulum-v1"), []

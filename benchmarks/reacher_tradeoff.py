@@ -66,10 +66,10 @@ def sac_model(seed: int, steps: int):
     from stable_baselines3 import SAC
 
     params = dict(harness.HYPERPARAMS["sac"][ENV])
-    from stable_baselines3.common.logger import Logger
+    from fplc.sweep.sb3 import silence_logger
 
     model = SAC("MlpPolicy", gym.make(ENV), seed=seed, device="cpu", verbose=0, **params)
-    model.set_logger(Logger(folder=None, output_formats=[]))  # no tempdir/SB3-<date> folder per learn()
+    silence_logger(model)  # no tempdir/SB3-<date> folder per learn()
     model.learn(total_timesteps=steps)
     return model, params
 

@@ -312,9 +312,9 @@ class SB3Learner:
             self.model = DDPG("MlpPolicy", env, **kwargs)
         else:
             self.model = SAC("MlpPolicy", env, **kwargs)
-        from stable_baselines3.common.logger import Logger
+        from fplc.sweep.sb3 import silence_logger
 
-        self.model.set_logger(Logger(folder=None, output_formats=[]))  # no tempdir/SB3-<date> folder per learn()
+        silence_logger(self.model)  # no tempdir/SB3-<date> folder per learn()
 
     def warm_up(self) -> None:
         self.model.learn(WARMUP + 50)

@@ -100,14 +100,18 @@ def make_model(trial: Trial, env):
         n_act = env.action_space.shape[0]
         std = float(trial.hyperparameters["noise_std"])
         params["action_noise"] = NormalActionNoise(mean=np.zeros(n_act), sigma=std * np.ones(n_act))
-    from stable_baselines3.common.logger import Logger
-
     cls = algorithm_class(trial.learner)
     model = cls("MlpPolicy", env, seed=trial.seed, device="cpu", verbose=0, **params)
-    # A logger of our own, writing nowhere (the trial keeps its own metrics.csv): without one, every learn() makes
-    # an empty folder tempdir/SB3-<date> (stable_baselines3.common.logger.configure), one per trial, never removed.
-    model.set_logger(Logger(folder=None, output_formats=[]))
+    silence_logger(model)  # the trial keeps its own metrics.csv
     return model
+
+
+def silence_logger(model) -> None:
+    """Give an SB3 model a logger that records but writes nothing. Without a logger of the caller's, every
+    `learn()` makes an empty folder tempdir/SB3-<date> (stable_baselines3.common.logger.configure), never removed."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
 
 
 def evaluate(model, env_id: str, seed: int, episodes: int) -> list[float]:
