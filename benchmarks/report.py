@@ -44,7 +44,7 @@ ALGO_ORDER = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "sac", "tqc", "crossq",
 FPLC_LEARNERS = ("bpg", "fpl-td3", "fpl-sac", "fpl-crossq", "fpl-td3-start200", "fpl-sac-start200", "fpl-td3-linear",
                  "bpg-utd2", "bpg-utd4", "fpl-crossq-zoo", "fpl-td3-qscale", "fpl-sac-qscale", "bpg-utd4-tau97",
                  "bpg-utd4-lr1e3", "fpl-crossq-afv0", "fpl-crossq-a1",
-                 "fpl-sac-a1", "bpg-utd8", "bpg-utd4-noise4")
+                 "fpl-sac-a1", "bpg-utd8", "bpg-utd4-noise4", "bpg-utd4-floor", "bpg-floor")
 BASELINES = ("sac", "tqc", "crossq", "ddpg", "sac-ls1k", "tqc-ls1k", "crossq-ls1k", "ddpg-ls1k", "crossq-q256")
 NOFPL_ARM = {"bpg": "bpg-nofpl", "fpl-td3": "fpl-td3-nofpl", "fpl-sac": "fpl-sac-nofpl",
              "fpl-crossq": "fpl-crossq-nofpl"}
@@ -76,6 +76,8 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "bpg-utd4-lr1e3": "BPG, 4 updates per step, 200 warm-up, learning rates 1e-3",
               "bpg-utd8": "BPG, 8 updates per step, 200 warm-up",
               "bpg-utd4-noise4": "BPG, 4 updates per step, 200 warm-up, parameter noise σ = 0.2",
+              "bpg-utd4-floor": "BPG, 4 updates per step, 200 warm-up, parameter noise ≥ σ/2",
+              "bpg-floor": "BPG, parameter noise ≥ σ/2",
               "fpl-td3-quad": "FPL-TD3, benchmarks/specs/pendulum_quadratic.fpl",
               "fpl-td3-afv0": "FPL-TD3 α_FV=0",
               "fpl-sac-matched": "FPL-SAC, reacher_matched.fpl", "fpl-crossq-matched": "FPL-CrossQ, reacher_matched.fpl",
@@ -92,7 +94,7 @@ ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg
                   "bpg-utd4-tau97", "bpg-utd4-lr1e3", "fpl-td3-quad", "bpg-utd4-quad",
                   "fpl-td3-afv0", "fpl-sac-matched", "fpl-crossq-matched", "fpl-sac-g995",
                   "fpl-crossq-afv0", "fpl-crossq-nofpl-afv0", "fpl-crossq-nofpl-sb3",
-                  "fpl-crossq-a1", "fpl-sac-a1", "bpg-utd8", "bpg-utd4-noise4")
+                  "fpl-crossq-a1", "fpl-sac-a1", "bpg-utd8", "bpg-utd4-noise4", "bpg-utd4-floor", "bpg-floor")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {

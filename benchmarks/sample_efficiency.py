@@ -75,6 +75,11 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     # swing-up that takes one more swing on some starts), within 7.5 for 11k steps (seed 8), while BPG's
     # parameter noise σ(1 - u) shrinks as the utility rises. Four times the authors' σ = 0.05.
     "bpg-utd4-noise4": {"learning_starts": 200, "updates_per_step": 4, "param_noise": 0.2},
+    # ... which shortens the plateaus on seeds 0-9 but not on fresh seeds 10-14 (docs/training.md). Instead of more
+    # noise early, noise that does not vanish late: a floor of σ/2 under σ(1 - u) (`param_noise_min`, not the
+    # paper's), on Pendulum's fast setting and on BPG's lander setting (the authors' 1 update per step).
+    "bpg-utd4-floor": {"learning_starts": 200, "updates_per_step": 4, "param_noise_min": 0.025},
+    "bpg-floor": {"param_noise_min": 0.025},
     # Reacher: is the gap to DDPG the authors' small actor and fast learning rates? The zoo DDPG's network sizes
     # and learning rate, with the env's reward (no FPL), with the shipped spec and with the experimental ones.
     "bpg-nofpl-ddpgnets": {"no_fpl": True, **_DDPG_NETS},

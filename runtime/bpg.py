@@ -22,6 +22,7 @@ What the paper specifies, and where this file fills in what it leaves open (docs
   Actions are tanh-bounded in [-1, 1] (what the buffer and critic see) and scaled to the env's box for acting.
 * Exploration: performance-based parameter noise — each env step acts with actor weights + N(0, σ(1 − u_last)),
   u_last the latest batch utility; the stored weights are never modified (no perturb-then-restore rounding).
+  Departure, off by default: `param_noise_min` puts a floor under that std, which the paper does not have.
 * Gradient-norm clipping on both networks; polyak-averaged targets after every update.
 """
 
@@ -55,6 +56,7 @@ class BPGConfig(LoopConfig):
     critic_head: str = "sigmoid"  # "sigmoid": FQ ∈ (0, 1) by construction; "linear": unbounded (no-fpl)
     alpha_fv: float = 0.75  # weight α_FV of the observed-value loss L_FV
     param_noise: float = 0.05  # σ: actor-weight noise std when utility is 0; scaled by (1 − u_last)
+    param_noise_min: float = 0.0  # floor on σ(1 − u_last): 0 (the authors') lets exploration vanish as u → 1
     max_grad_norm: float = 1.0  # gradient-norm clip for actor and critic
 
     def validate(self) -> None:
@@ -66,8 +68,8 @@ class BPGConfig(LoopConfig):
         for name in ("actor_lr", "critic_lr", "max_grad_norm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.alpha_fv < 0 or self.param_noise < 0:
-            raise ValueError("alpha_fv and param_noise must be ≥ 0")
+        if self.alpha_fv < 0 or self.param_noise < 0 or self.param_noise_min < 0:
+            raise ValueError("alpha_fv, param_noise and param_noise_min must be ≥ 0")
 
 
 Config = BPGConfig  # the name every learner module exports (fplc.runtime.learner)
@@ -186,10 +188,11 @@ def act(actor: Actor, obs: np.ndarray, noise_std: float = 0.0, generator: torch.
 
 
 def noise_std(config: BPGConfig, u_last: float | None) -> float:
-    """σ(1 − u_last): explore less as the policy fulfils the spec better; σ when nothing is known yet."""
+    """σ(1 − u_last), at least `param_noise_min`: explore less as the policy fulfils the spec better; σ when
+    nothing is known yet. The floor is not the paper's (its default 0 keeps the authors' schedule, bit for bit)."""
     if u_last is None:
-        return config.param_noise
-    return config.param_noise * (1.0 - min(max(u_last, 0.0), 1.0))
+        return max(config.param_noise, config.param_noise_min)
+    return max(config.param_noise * (1.0 - min(max(u_last, 0.0), 1.0)), config.param_noise_min)
 
 
 # ---------------------------------------------------------------------------------------------- learning

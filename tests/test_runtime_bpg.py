@@ -169,6 +169,16 @@ def test_noise_shrinks_with_utility():
     assert bpg.noise_std(config, 1.4) == 0.0
 
 
+def test_noise_floor_holds_where_the_schedule_falls_below_it():
+    config = BPGConfig(param_noise=0.2, param_noise_min=0.03)
+    assert bpg.noise_std(config, None) == 0.2
+    assert bpg.noise_std(config, 0.75) == pytest.approx(0.05)  # above the floor: the schedule's value
+    assert bpg.noise_std(config, 0.9) == 0.03 and bpg.noise_std(config, 1.0) == 0.03
+    assert bpg.noise_std(BPGConfig(param_noise=0.0, param_noise_min=0.03), None) == 0.03
+    with pytest.raises(ValueError, match="param_noise_min"):
+        BPGConfig(param_noise_min=-0.1).validate()
+
+
 def test_config_from_a_train_table():
     config = BPGConfig.from_dict({"polyak": 0.9, "critic_hidden": [64, 64], "learning_starts": 500.0})
     assert config.polyak == 0.9 and config.critic_hidden == (64, 64) and config.learning_starts == 500
