@@ -17,6 +17,7 @@ pytest.importorskip("gymnasium")
 import fplc  # noqa: E402
 from fplc.runtime import batched, bpg  # noqa: E402
 from fplc.runtime.learner import Problem  # noqa: E402
+from cpu_kind import on_the_recording_kind  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "specs" / "pendulum.fpl"
@@ -24,8 +25,8 @@ SPEC = ROOT / "specs" / "pendulum.fpl"
 # GEMM, so each forward/backward value differs by a few ulps (relative ≈ 1e-7); Adam's step m/√v passes a
 # gradient's relative error on to a step of size ≈ lr = 3e-3, so the weights drift apart by ≈ lr · 1e-7 per update.
 # Measured here: 1.9e-7 on the weights after 6 updates of 3 seeds, losses within 1.5e-7 relative (with K = 1 the
-# kernels sum alike and the result is bit-identical, which the test checks; the full 400-300 critic after 20
-# updates: 8.3e-6).
+# kernels sum alike and the result is bit-identical, which the test checks on the CPU kind where that was measured,
+# tests/cpu_kind.py; the full 400-300 critic after 20 updates: 8.3e-6).
 # The bounds leave a 10x margin.
 WEIGHT_ATOL, METRIC_RTOL = 2e-6, 1e-5
 
@@ -65,7 +66,7 @@ def test_batched_updates_agree_with_single_seed_updates(k):
         for a, b in zip(single.parameters(), stacked.parameters()):
             worst = max(worst, float((a - b).detach().abs().max()))
     assert worst <= WEIGHT_ATOL
-    if k == 1:  # one seed: the batched kernels sum as the single-seed ones do
+    if k == 1 and on_the_recording_kind():  # one seed: there, the batched kernels sum as the single-seed ones do
         assert worst == 0.0
     # Each seed's state is the single-seed format: a fresh bpg.Learner loads it and continues like the single run.
     for i, single in enumerate(singles):
@@ -264,13 +265,23 @@ def test_a_batched_episode_row_shows_the_losses_of_its_own_last_update(tmp_path)
 
 
 def test_a_batch_of_one_seed_is_the_single_seed_run_bit_for_bit(tmp_path):
-    """K = 1: the stacked update's kernels sum as the single-seed ones do, and acting is the seed's own, so the
-    batched run is `fplc train --seed 3` exactly: weights, and every metrics row but the wall-clock columns."""
+    """K = 1: acting is the seed's own, and on the CPU kind that recorded the references (tests/cpu_kind.py) the
+    stacked update's kernels sum as the single-seed ones do, so there the batched run is `fplc train --seed 3`
+    exactly: weights, and every metrics row but the wall-clock columns. Elsewhere the batched product of a batch
+    of one may sum in another order (an AVX2-only AMD EPYC: weights 2.6e-6 apart after 200 updates, evaluation
+    returns 3e-5 relative, their std 4e-3), and the run agrees to float32 rounding."""
     batch = batched.start_batch(options(tmp_path / "batch", steps=300, seed=3), [3], fplc.load(SPEC), SMALL)
     assert batch.run() == "done"
     single = training.start(options(tmp_path / "single", steps=300, seed=3), fplc.load(SPEC), SMALL)
     assert single.run() == "done"
     (seed,) = batch.trainers
+    if not on_the_recording_kind():
+        pairs = list(zip(seed.agent.parameters(), single.agent.parameters()))
+        assert max(float((a - b).detach().abs().max()) for a, b in pairs) <= 1e-4
+        first, other = csv_rows(seed.run_dir), csv_rows(single.run_dir)
+        assert [(r["phase"], r["step"]) for r in first] == [(r["phase"], r["step"]) for r in other]
+        assert seed.last_eval == pytest.approx(single.last_eval, rel=1e-2)  # std 0.4% apart on the EPYC
+        return
     assert all(torch.equal(a, b) for a, b in zip(seed.agent.parameters(), single.agent.parameters()))
     assert csv_rows(seed.run_dir) == csv_rows(single.run_dir)
     assert seed.last_eval == single.last_eval  # the deterministic actions too, to the last bit (not just 6 digits)

@@ -36,7 +36,17 @@ def test_eval_console_example():
     shown = re.search(r"\$ fplc eval specs/pendulum.fpl angle=0.9 actuation=0.5 --json\n(.*?)```", page, re.S).group(1)
     run = subprocess.run([sys.executable, "-m", "fplc", "eval", "specs/pendulum.fpl", "angle=0.9", "actuation=0.5",
                           "--json"], capture_output=True, text=True)
-    assert json.loads(run.stdout) == json.loads(shown)
+    # to the last bit only on the CPU kind that printed the page: numpy's SIMD log/exp differ by an ulp across
+    # instruction sets (0.6363961030678928 on the docs' machine, ...927 on an AVX2-only AMD EPYC)
+    assert flat(json.loads(run.stdout)) == pytest.approx(flat(json.loads(shown)), rel=1e-14)
+
+
+def flat(tree: dict, prefix: str = "") -> dict:
+    """{"a": {"b": 1}} -> {"a.b": 1}: pytest.approx compares flat mappings only."""
+    out = {}
+    for key, value in tree.items():
+        out.update(flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {prefix + key: value})
+    return out
 
 
 def test_check_console_example(tmp_path, monkeypatch):

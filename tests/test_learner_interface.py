@@ -16,29 +16,23 @@ import fplc  # noqa: E402
 from fplc.runtime import learner as learner_api  # noqa: E402
 from fplc.runtime import train as training  # noqa: E402
 from fplc.runtime.bpg import BPGConfig  # noqa: E402
+from cpu_kind import REFERENCES, reproduces  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "specs" / "pendulum.fpl"
-REFERENCE = Path(__file__).with_name("data") / "bpg_reference.npz"
 
 
-def test_bpg_gives_the_weights_and_rows_of_the_trainer_before_the_learner_interface(tmp_path):
-    # tests/data/make_bpg_reference.py wrote these with the pre-interface trainer (commit fa08eaa), same machine kind.
-    reference = np.load(REFERENCE)
-    options = training.RunOptions(spec_path=str(SPEC), env_id="Pendulum-v1", steps=600, seed=3, out=str(tmp_path),
-                                  eval_every=200)
-    config = BPGConfig(learning_starts=100, batch_size=32, actor_hidden=(16,), critic_hidden=(32, 32),
-                       eval_episodes=2, polyak=0.9)
-    trainer = training.start(options, fplc.load(SPEC), config)
-    assert trainer.run() == "done"
-    params = trainer.learner.parameters()
-    assert len(params) == 20
-    for i, p in enumerate(params):
-        np.testing.assert_array_equal(p.detach().numpy(), reference[f"w{i}"], err_msg=f"tensor {i}")
-    with open(trainer.run_dir / "metrics.csv", newline="") as f:
-        table = list(csv.DictReader(f))
-    columns = list(reference["columns"])
-    assert np.array_equal(np.array([[row[c] for c in columns] for row in table]), reference["rows"])
+def test_bpg_gives_the_weights_and_rows_of_the_trainer_before_the_learner_interface():
+    # tests/data/make_bpg_reference.py wrote these with the pre-interface trainer (commit fa08eaa), one per CPU kind:
+    # float32 kernels differ across instruction sets, so the same code and seed give other weights on another kind
+    # (tests/cpu_kind.py). bpg_reference.npz: the CPU kind of the sessions that wrote the interface (its model was
+    # not recorded); bpg_reference_avx2_epyc.npz: an AVX2-only AMD EPYC.
+    assert len(REFERENCES) >= 2
+    matches = [path.name for path in REFERENCES if reproduces(path)]
+    assert matches, (
+        f"BPG's weights after 600 steps equal none of {[p.name for p in REFERENCES]}. Either BPG's numbers changed, "
+        f"or this CPU kind (torch capability {torch.backends.cpu.get_cpu_capability()}) has no reference yet: "
+        "tests/data/make_bpg_reference.py, run at commit fa08eaa, writes one (its docstring says how).")
 
 
 class StubLearner(learner_api.Learner):

@@ -379,8 +379,10 @@ def test_crossq_critic_scale_q_is_crossq_on_q_itself():
     (critic_scale "fq") on rewards r / (1 − γ) with α / (1 − γ) — i.e. CrossQ on Q's own scale, the scale its
     learning rates are tuned for (Adam's step does not shrink with the loss, so an FQ-scale output moves 1/(1 − γ)
     times further per step relative to its values). Equal up to float32 rounding and Adam's ε (1e-8, against
-    gradients 1 − γ times smaller in the first learner): the critics to 1e-4 relative; the actions, which the
-    actor's batch statistics amplify most, to 1e-4 absolute (6.6e-5 measured; 3.8e-5 with ε = 1e-14)."""
+    gradients 1 − γ times smaller in the first learner), which 12 updates amplify by an amount that depends on the
+    CPU's float32 kernels: the critics to 2e-4 of their largest value (7.9e-5 measured on an AVX2 AMD EPYC); the
+    actions, which the actor's batch statistics amplify most, to 5e-4 absolute (6.6e-5 measured on the machine kind
+    that wrote this test, 3.8e-5 there with ε = 1e-14; 1.9e-4 on the EPYC)."""
     gamma = 0.9
     a = build("fpl-crossq", no_fpl=True, gamma=gamma, alpha_init=0.1, critic_scale="q")
     b = build("fpl-crossq", no_fpl=True, gamma=gamma, alpha_init=0.1 / (1 - gamma), critic_scale="fq")
@@ -395,8 +397,8 @@ def test_crossq_critic_scale_q_is_crossq_on_q_itself():
     with torch.no_grad():
         q_a, q_b = a.critic(obs, action) / (1 - gamma), b.critic(obs, action)
         assert (q_b - b.critic.q1.net[-1].bias).abs().max() > 1e-3  # the critics did move
-        torch.testing.assert_close(q_a, q_b, rtol=1e-4, atol=1e-5)
-        torch.testing.assert_close(a.actor.deterministic(obs), b.actor.deterministic(obs), rtol=0, atol=1e-4)
+        torch.testing.assert_close(q_a, q_b, rtol=0, atol=2e-4 * q_b.abs().max().item())
+        torch.testing.assert_close(a.actor.deterministic(obs), b.actor.deterministic(obs), rtol=0, atol=5e-4)
     torch.testing.assert_close(a.temperature.alpha, (1 - gamma) * b.temperature.alpha, rtol=1e-5, atol=0)
 
 

@@ -16,6 +16,7 @@ pytest.importorskip("torch")
 pytest.importorskip("gymnasium")
 
 import fplc  # noqa: E402
+from cpu_kind import on_the_recording_kind  # noqa: E402
 from fplc.runtime import batched, train as training  # noqa: E402
 from fplc.sweep import SweepError, driver, read  # noqa: E402
 from fplc.sweep import trial as trial_mod  # noqa: E402
@@ -56,16 +57,27 @@ def test_the_dry_run_says_which_trials_are_batched(tmp_path):
 
 def test_a_batch_of_one_is_the_single_trial_exactly(tmp_path):
     """The sweep's batch wiring (records, evaluations, final metrics) adds nothing to the trainer's: with one seed
-    the batched update is bit-identical (tests/test_batched.py), so result.json's curve is the single trial's."""
+    the batched update is bit-identical (tests/test_batched.py) on the CPU kind that recorded the references, so
+    there result.json's curve is the single trial's exactly; elsewhere to float32 rounding (tests/cpu_kind.py)."""
     [single] = read(small(tmp_path, seeds="[1]", name="single", evaluator='"gymnasium"')).trials
     [alone] = read(small(tmp_path, seeds="[1]", name="alone", batch_seeds="true", evaluator='"gymnasium"')).trials
     trial_mod.run(single, tmp_path / "single")
     [state] = trial_mod.run_batch([alone], [tmp_path / "alone"])
     assert state["status"] == "done" and state["step"] == 200
     a, b = (json.loads((tmp_path / d / "result.json").read_text()) for d in ("single", "alone"))
-    assert [(e["step"], e["returns"], e["utility"]) for e in a["evals"]] == \
-        [(e["step"], e["returns"], e["utility"]) for e in b["evals"]]
-    assert a["final"] == b["final"] and b["batch"] == {"seeds": [1], "trials": [alone.name]} and "batch" not in a
+    assert b["batch"] == {"seeds": [1], "trials": [alone.name]} and "batch" not in a
+    if on_the_recording_kind():
+        assert [(e["step"], e["returns"], e["utility"]) for e in a["evals"]] == \
+            [(e["step"], e["returns"], e["utility"]) for e in b["evals"]]
+        assert a["final"] == b["final"]
+        return
+    assert [e["step"] for e in a["evals"]] == [e["step"] for e in b["evals"]]
+    for x, y in zip(a["evals"], b["evals"]):
+        assert x["returns"] == pytest.approx(y["returns"], rel=1e-3)
+        assert x["utility"] == pytest.approx(y["utility"], rel=1e-3)
+    assert a["final"].keys() == b["final"].keys()
+    for key, value in a["final"].items():
+        assert value == pytest.approx(b["final"][key], rel=1e-3, abs=1e-6), key
 
 
 def test_a_batch_stops_resumes_and_each_trial_has_its_own_records(tmp_path):

@@ -92,6 +92,7 @@ def test_a_benchmark_trial_reproduces_the_legacy_harness_run(tmp_path):
     import importlib.metadata as md
     import json
 
+    from cpu_kind import on_the_recording_kind
     from fplc.sweep import trial as trial_mod
     from fplc.sweep.evaluation import RESULT_FILE
 
@@ -108,4 +109,8 @@ def test_a_benchmark_trial_reproduces_the_legacy_harness_run(tmp_path):
     assert state["status"] == "done", Path(state["log"]).read_text()
     [row] = json.loads((tmp_path / trial.name / RESULT_FILE).read_text())["evals"]
     assert row["step"] == legacy["evals"][0]["step"] == 1000
+    result = json.loads((tmp_path / trial.name / RESULT_FILE).read_text())
+    assert result["eval_seeds"] == legacy["eval_seeds"] and len(row["returns"]) == len(legacy["evals"][0]["returns"])
+    if not on_the_recording_kind():  # the SB3 run itself rounds otherwise here (tests/cpu_kind.py)
+        pytest.skip("the legacy run's returns were recorded on another CPU kind; its float32 kernels round otherwise")
     assert row["returns"] == legacy["evals"][0]["returns"] and row["mean"] == legacy["evals"][0]["mean"]

@@ -1,15 +1,23 @@
 """Writes tests/data/bpg_reference.npz: BPG's weights and metrics rows after a short Pendulum run.
 
-Generated once at the commit before the learner interface (fa08eaa's trainer), on the project's CPU machine:
+Generated with the trainer of the commit before the learner interface (fa08eaa), once per CPU kind. The script
+is newer than that commit, so copy it into a worktree of it (fplc/runtime and fplc/grammar are links there):
 
-    OMP_NUM_THREADS=1 .venv/bin/python tests/data/make_bpg_reference.py
+    git worktree add --detach /tmp/ref fa08eaa && cd /tmp/ref && mkdir -p tests/data
+    ln -s ../runtime fplc/runtime && ln -s ../grammar fplc/grammar
+    cp <repo>/tests/data/make_bpg_reference.py tests/data/
+    OMP_NUM_THREADS=1 PYTHONPATH=/tmp/ref <repo>/.venv/bin/python tests/data/make_bpg_reference.py bpg_reference_K.npz
 
-`tests/test_learner_interface.py` checks that today's `--algo bpg` reproduces those weights bit for bit (the
-issue's "BPG's numbers unchanged"). Bit-identity holds for the same torch build and CPU kind (float32 kernels
-may differ across instruction sets); regenerate only when a change of BPG's numbers is intended.
+and copy the file into <repo>/tests/data/. `tests/test_learner_interface.py` checks that today's `--algo bpg`
+reproduces one of the stored references bit for bit (the issue's "BPG's numbers unchanged"). Bit-identity holds
+for the same torch build and CPU kind only: float32 kernels differ across instruction sets (torch's ATen dispatch
+by capability, MKL), so one seed gives other weights on another kind. bpg_reference.npz is from the machine kind
+of the sessions that wrote the interface; bpg_reference_avx2_epyc.npz from an AVX2-only AMD EPYC (torch
+capability AVX2), made this way on 2026-12-17. Add a reference for a new CPU kind only from fa08eaa's trainer.
 """
 
 import csv
+import sys
 import tempfile
 from pathlib import Path
 
@@ -37,5 +45,6 @@ if __name__ == "__main__":
             table = [row for row in csv.DictReader(f)]
     keep = ["phase", "step", "episode/return", "loss/critic", "utility", "eval/return", "eval/utility"]
     rows = np.array([[row[k] for k in keep] for row in table])
-    np.savez(Path(__file__).with_name("bpg_reference.npz"), columns=np.array(keep), rows=rows, **weights)
+    name = sys.argv[1] if len(sys.argv) > 1 else "bpg_reference.npz"
+    np.savez(Path(__file__).with_name(name), columns=np.array(keep), rows=rows, **weights)
     print(f"{len(weights)} tensors, {len(rows)} rows")
