@@ -413,3 +413,13 @@ def test_a_stop_request_ends_a_trial_with_a_checkpoint_and_resume_finishes_it(tm
     state = trial_mod.run(trial, tmp_path / "t", resume=True)
     assert state["status"] == "done" and state["step"] == 3000 and state["attempts"] == 2
     assert "resuming" in Path(state["log"]).read_text()
+
+
+def test_a_result_records_the_cpu_kind_its_float32_numbers_depend_on():
+    """A seed repeats bit for bit only on the same kind of CPU (tests/cpu_kind.py), so every result.json's
+    `versions` says which kind made it: the processor's model and, torch being loaded, its kernels' instruction set."""
+    torch = pytest.importorskip("torch")
+    from fplc.sweep.evaluation import versions
+
+    cpu = versions()["cpu"]
+    assert isinstance(cpu, str) and cpu.endswith(f"({torch.backends.cpu.get_cpu_capability()})") and len(cpu) > 8

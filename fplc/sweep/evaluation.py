@@ -116,7 +116,25 @@ def versions(root: Path | None = None) -> dict:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
             pass
+    out["cpu"] = cpu_kind()
     return out
+
+
+def cpu_kind() -> str:
+    """The processor's model name and, where torch is loaded, the instruction set its kernels use: a seed repeats
+    bit for bit only on the same kind of CPU (float32 kernels round differently across instruction sets)."""
+    import sys
+
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+    except OSError:
+        pass
+    torch = sys.modules.get("torch")
+    if torch is not None and hasattr(torch.backends, "cpu"):
+        model += f" ({torch.backends.cpu.get_cpu_capability()})"
+    return model
 
 
 def first_crossing(evals: list[dict], threshold: float | None) -> int | None:
