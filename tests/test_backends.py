@@ -105,8 +105,9 @@ def clamp01(x: float) -> float:
     return min(1.0, max(0.0, float(x)))
 
 
-def power_mean(xs: list[float], p: float) -> float:
-    """M_p by its definition: min for -inf, 0 at any zero, exp(mean log) for 0, else scaled by the minimum."""
+def power_mean(xs: list[float], p: float, r: Callable[[float], float] = lambda v: v) -> float:
+    """M_p by its definition: min for -inf, 0 at any zero, exp(mean log) for 0, else scaled by the minimum.
+    `r` rounds the inner mean, the one intermediate whose rounding M_p amplifies (see `spread`)."""
     xs = [clamp01(x) for x in xs]
     smallest = min(xs)
     if p == -math.inf:
@@ -114,18 +115,21 @@ def power_mean(xs: list[float], p: float) -> float:
     if smallest == 0.0:
         return 0.0
     if p == 0:
-        return math.exp(math.fsum(math.log(x) for x in xs) / len(xs))
+        return math.exp(r(math.fsum(math.log(x) for x in xs) / len(xs)))
     # (x/m)^p through logs: x/m itself overflows when m is subnormal.
     terms = [math.exp(p * (math.log(x) - math.log(smallest))) for x in xs]
-    return min(1.0, smallest * (math.fsum(terms) / len(xs)) ** (1.0 / p))
+    return min(1.0, smallest * r(math.fsum(terms) / len(xs)) ** (1.0 / p))
 
 
 NOISE = "rounding"  # env key: a function applied to every computed value, to model rounding (see `spread`)
 
 
-def _r(env: dict, value: float) -> float:
+def _r(env: dict, value: float, clamp: bool = True) -> float:
+    """`value` rounded by the env's noise, if any; a fulfillment-valued one stays in [0, 1] (`clamp`)."""
     noise = env.get(NOISE)
-    return noise(value) if noise else value
+    if not noise:
+        return value
+    return clamp01(noise(value)) if clamp else noise(value)
 
 
 @dataclass(frozen=True)
@@ -172,9 +176,10 @@ def formulas(draw, atoms: list[Formula], vectors: dict[str, int], depth: int) ->
 
         def value(env, args=args, p=p, disjunction=disjunction):
             xs = [f(env) for f in args]
+            inner = lambda v, env=env: _r(env, v, clamp=False)  # noqa: E731
             if disjunction:
-                return _r(env, 1.0 - _r(env, power_mean([_r(env, 1.0 - x) for x in xs], p)))
-            return _r(env, power_mean(xs, p))
+                return _r(env, 1.0 - _r(env, power_mean([_r(env, 1.0 - x) for x in xs], p, inner)))
+            return _r(env, power_mean(xs, p, inner))
 
         return Formula(text, value)
     inner = draw(formulas(atoms, vectors, depth - 1))
@@ -252,7 +257,7 @@ def spread(value: Callable[[dict], float], env: dict, dtype, samples: int = 12) 
     unit = 4 * UNIT[dtype]
     for seed in range(samples):
         rng = random.Random(seed)
-        noisy = value({**env, NOISE: lambda v: clamp01(v * (1.0 + unit * rng.choice((-1.0, 1.0))))})
+        noisy = value({**env, NOISE: lambda v: v * (1.0 + unit * rng.choice((-1.0, 1.0)))})
         worst = max(worst, abs(noisy - exact))
     return exact, worst
 
@@ -305,6 +310,24 @@ def test_utility_and_nodes_match_reference_and_plain_python(library):
                 close(actual[row], expected, dtype, spread(plain, env, dtype)[1])
 
     explore(library, check)
+
+
+def test_the_spread_covers_the_rounding_of_a_power_means_inner_mean():
+    """A draw that failed once (seed-dependent): (∨^-0.01(0, 0, 0, 1e-12))^0.5 is 5.0e-7; the plain formula gives
+    4.950e-7, 1% off, because M_-0.01 raises its inner mean 1 + 2.5e-15 to the power -100 and that mean's rounding
+    (1.1e-16) is 4% of what it carries. `spread` now rounds that mean too, so it bounds the plain value's error
+    (it did not: 3.6e-9 allowed, 4.9e-9 off), and fplc's own value (4.9991e-7) lies within it."""
+    def value(env):
+        inner = lambda v: _r(env, v, clamp=False)  # noqa: E731
+        negated = power_mean([_r(env, 1.0 - x) for x in (0.0, 0.0, 0.0, env["x"])], -0.01, inner)
+        return _r(env, _r(env, 1.0 - negated) ** 0.5)
+
+    exact, slack = spread(value, {"x": 1e-12}, np.float64)
+    assert abs(exact - 5.0e-7) <= 4 * slack  # the plain value's own error is within its spread
+    spec = fplc.loads("fulfillment f, w[3]\nutility = (∨^-0.01(f, w))^0.5\n")
+    got = spec.compile("numpy").utility(np.array([[0.0, 0.0, 0.0, 1e-12]]))
+    close(got[0], exact, np.float64, slack)
+    assert abs(float(got[0]) - 5.0e-7) <= 1e-10  # and far closer to the true value than the plain formula
 
 
 def test_one_row_and_batch_shapes(library):
