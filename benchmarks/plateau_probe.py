@@ -17,8 +17,9 @@ RUN_DIR: a finished `fplc train` / benchmark-trial run directory of BPG on Pendu
 `--fast`, a run that left the plateau: its policy's returns from the same starts, for comparison. With
 `--starts-of`, the mean return of each listed run's policy on each run seed's ten evaluation starts
 (`fplc.runtime.train.eval_seeds`: the starts a benchmark trial of that seed is scored on, the same for every
-learner): how hard each seed's threshold is, whoever is evaluated. Writes benchmarks/results/plateau_probe.json
-and prints a summary.
+learner): how hard each seed's threshold is, whoever is evaluated, and which seeds no listed policy reaches −170
+(or −200) on; `--episodes 0` does only that. Writes benchmarks/results/plateau_probe.json (or `--out`) and prints
+a summary.
 """
 
 from __future__ import annotations
@@ -121,19 +122,21 @@ def main() -> None:
                            "critic_prefers_best": bool(critic_u[best] > critic_u[0]),
                            "critic_best_action": float(actions[1 + int(np.argmax(critic_u[1:]))])})
 
-    gains = np.array([p["mc_u_best"] - p["mc_u_own"] for p in probes])
-    improvable = [p for p, g in zip(probes, gains) if g > 1e-3]
-    errors = np.array([p["critic_u_own"] - p["mc_u_own"] for p in probes])
-    summary = {
-        "probes": len(probes),
-        "episode_returns": [e["return"] for e in episodes],
-        "fast_returns": [e.get("fast_return") for e in episodes] if fast is not None else None,
-        "improvable_states": len(improvable),
-        "mean_gain_where_improvable": float(np.mean([g for g in gains if g > 1e-3])) if improvable else 0.0,
-        "critic_sees_the_improvement": sum(p["critic_prefers_best"] for p in improvable),
-        "critic_minus_mc_utility_of_own_action": {"mean": float(errors.mean()), "abs_mean": float(np.abs(errors).mean()),
-                                                   "max_abs": float(np.abs(errors).max())},
-    }
+    summary: dict = {"probes": len(probes)}
+    if probes:  # --episodes 0 scores start sets only
+        gains = np.array([p["mc_u_best"] - p["mc_u_own"] for p in probes])
+        improvable = [p for p, g in zip(probes, gains) if g > 1e-3]
+        errors = np.array([p["critic_u_own"] - p["mc_u_own"] for p in probes])
+        summary.update({
+            "episode_returns": [e["return"] for e in episodes],
+            "fast_returns": [e.get("fast_return") for e in episodes] if fast is not None else None,
+            "improvable_states": len(improvable),
+            "mean_gain_where_improvable": float(np.mean([g for g in gains if g > 1e-3])) if improvable else 0.0,
+            "critic_sees_the_improvement": sum(p["critic_prefers_best"] for p in improvable),
+            "critic_minus_mc_utility_of_own_action": {"mean": float(errors.mean()),
+                                                       "abs_mean": float(np.abs(errors).mean()),
+                                                       "max_abs": float(np.abs(errors).max())},
+        })
     starts = {}
     if args.starts_of:
         lo, _, hi = args.run_seeds.partition("-")
@@ -147,6 +150,9 @@ def main() -> None:
                 starts[run][seed] = round(float(np.mean(returns)), 1)
         summary["mean_return_on_each_seeds_eval_starts"] = {
             seed: {Path(run).name: starts[run][seed] for run in starts} for seed in run_seeds}
+        best = {seed: max(starts[run][seed] for run in starts) for seed in run_seeds}
+        summary["seeds_where_no_policy_reaches"] = {
+            str(level): [seed for seed in run_seeds if best[seed] < level] for level in (-170.0, -200.0)}
     out = {"run_dir": str(args.run_dir), "fast": args.fast, "gamma": gamma, "horizon": args.horizon,
            "actions": args.actions, "stride": args.stride, "summary": summary, "episodes": episodes,
            "probes": probes, "cpu_s": round(time.process_time() - started, 1)}
