@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "plateau_probe.json"
 
 
-def episode(env, learner, fns, scale, bias, seed: int) -> tuple[float, list[np.ndarray]]:
+def episode(env, learner, scale, bias, seed: int) -> tuple[float, list[np.ndarray]]:
     """π from reset(seed) for the env's 200 steps: the return and the (θ, θ̇) states visited."""
     obs = env.reset(seed=seed)
     total, states = 0.0, []
@@ -90,17 +90,16 @@ def main() -> None:
     scale, bias = action_map(env)
     fast = None
     if args.fast:
-        fast_saved = load_run(args.fast)
-        fast = load_learner(fast_saved, env)
+        fast = load_learner(load_run(args.fast), env)
     grid = np.linspace(-1.0, 1.0, args.actions)
     seeds = [3_000_000 + i for i in range(args.episodes)]
 
     episodes, probes = [], []
     for seed in seeds:
-        ret, states = episode(env, learner, fns, scale, bias, seed)
+        ret, states = episode(env, learner, scale, bias, seed)
         row = {"seed": seed, "return": round(ret, 2)}
         if fast is not None:
-            row["fast_return"] = round(episode(env, fast, fns, scale, bias, seed)[0], 2)
+            row["fast_return"] = round(episode(env, fast, scale, bias, seed)[0], 2)
         episodes.append(row)
         for k in range(0, len(states), args.stride):
             state = states[k]
@@ -146,7 +145,7 @@ def main() -> None:
             starts[run] = {}
             for seed in run_seeds:
                 episodes_of_seed = eval_seeds(seed, 10)
-                returns = [episode(env, policy, fns, scale, bias, s)[0] for s in episodes_of_seed]
+                returns = [episode(env, policy, scale, bias, s)[0] for s in episodes_of_seed]
                 starts[run][seed] = round(float(np.mean(returns)), 1)
         summary["mean_return_on_each_seeds_eval_starts"] = {
             seed: {Path(run).name: starts[run][seed] for run in starts} for seed in run_seeds}
