@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import importlib.util
 import tempfile
 from pathlib import Path
 
@@ -29,6 +30,14 @@ FIRST_REFERENCE = DATA / "bpg_reference.npz"  # recorded on the recording kind
 REFERENCES = sorted(DATA.glob("bpg_reference*.npz"))  # one per CPU kind
 
 
+def generator():
+    """tests/data/make_bpg_reference.py as a module: the settings the references were made with, written once."""
+    spec = importlib.util.spec_from_file_location("make_bpg_reference", DATA / "make_bpg_reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @functools.cache
 def bpg_reference_run() -> tuple[tuple[np.ndarray, ...], tuple[dict[str, str], ...]]:
     """Today's `--algo bpg` on the references' settings: its 20 weight tensors and its metrics.csv rows."""
@@ -36,12 +45,11 @@ def bpg_reference_run() -> tuple[tuple[np.ndarray, ...], tuple[dict[str, str], .
     from fplc.runtime import train as training
     from fplc.runtime.bpg import BPGConfig
 
+    made = generator()
     with tempfile.TemporaryDirectory() as tmp:
-        options = training.RunOptions(spec_path=str(SPEC), env_id="Pendulum-v1", steps=600, seed=3, out=tmp,
-                                      eval_every=200)
-        config = BPGConfig(learning_starts=100, batch_size=32, actor_hidden=(16,), critic_hidden=(32, 32),
-                           eval_episodes=2, polyak=0.9)
-        trainer = training.start(options, fplc.load(SPEC), config)
+        options = training.RunOptions(spec_path=str(SPEC), env_id="Pendulum-v1", steps=made.STEPS, seed=made.SEED,
+                                      out=tmp, eval_every=made.EVAL_EVERY)
+        trainer = training.start(options, fplc.load(SPEC), BPGConfig(**made.SMALL))
         assert trainer.run() == "done"
         params = tuple(p.detach().numpy().copy() for p in trainer.learner.parameters())
         with open(trainer.run_dir / "metrics.csv", newline="") as f:

@@ -31,13 +31,13 @@ from fplc.runtime.bpg import BPGConfig
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = dict(learning_starts=100, batch_size=32, actor_hidden=(16,), critic_hidden=(32, 32), eval_episodes=2,
              polyak=0.9)
-STEPS, EVAL_EVERY = 600, 200
+STEPS, EVAL_EVERY, SEED = 600, 200, 3  # tests/cpu_kind.py reruns these settings
 
 if __name__ == "__main__":
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         options = training.RunOptions(spec_path=str(ROOT / "specs/pendulum.fpl"), env_id="Pendulum-v1",
-                                      steps=STEPS, seed=3, out=tmp, eval_every=EVAL_EVERY)
+                                      steps=STEPS, seed=SEED, out=tmp, eval_every=EVAL_EVERY)
         trainer = training.start(options, fplc.load(ROOT / "specs/pendulum.fpl"), BPGConfig(**SMALL))
         trainer.run()
         weights = {f"w{i}": p.detach().numpy().copy() for i, p in enumerate(trainer.agent.parameters())}
