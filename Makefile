@@ -22,8 +22,10 @@ demo: $(STAMP)
 	$(BIN)/fplc bound specs/pendulum.fpl --y 0.9
 	$(BIN)/fplc train specs/pendulum.fpl --env Pendulum-v1 --steps 10000 --seed 0
 
+# -n auto: one pytest-xdist worker per CPU. On the 2-core AMD EPYC kind the suite took 575 s of wall time this way,
+# 1090 s in one process (with a benchmark run beside it); --durations names the slowest tests in CI's log.
 test: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -n auto --durations=15
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/compile_speed.py
