@@ -85,7 +85,8 @@ ALGO_LABEL = {"bpg": "BPG", "sac": "SAC", "tqc": "TQC", "crossq": "CrossQ", "ddp
               "fpl-crossq-afv0": "FPL-CrossQ α_FV=0", "fpl-crossq-nofpl-afv0": "FPL-CrossQ --no-fpl α_FV=0",
               "fpl-crossq-nofpl-sb3": "FPL-CrossQ --no-fpl α_FV=0, α₀=1 (sb3-contrib CrossQ's settings)",
               "fpl-crossq-a1": "FPL-CrossQ α₀=1", "fpl-sac-a1": "FPL-SAC α₀=1",
-              "bpg-utd4-quad": "BPG, 4 updates per step, 200 warm-up, benchmarks/specs/pendulum_quadratic.fpl"}
+              "bpg-utd4-quad": "BPG, 4 updates per step, 200 warm-up, benchmarks/specs/pendulum_quadratic.fpl",
+              "bpg-utd4-offset": "BPG, 4 updates per step, 200 warm-up, benchmarks/specs/pendulum_offset.fpl"}
 ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg-start200", "bpg-calm", "bpg-even",
                   "bpg-even-wide", "bpg-nofpl-ddpgnets", "bpg-ddpgnets", "bpg-calm-ddpgnets", "bpg-even-ddpgnets",
                   "bpg-matched", "bpg-matched-ddpgnets", "fpl-td3", "fpl-td3-nofpl", "fpl-sac", "fpl-sac-nofpl",
@@ -94,7 +95,8 @@ ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg
                   "bpg-utd4-tau97", "bpg-utd4-lr1e3", "fpl-td3-quad", "bpg-utd4-quad",
                   "fpl-td3-afv0", "fpl-sac-matched", "fpl-crossq-matched", "fpl-sac-g995",
                   "fpl-crossq-afv0", "fpl-crossq-nofpl-afv0", "fpl-crossq-nofpl-sb3",
-                  "fpl-crossq-a1", "fpl-sac-a1", "bpg-utd8", "bpg-utd4-noise4", "bpg-utd4-floor", "bpg-floor")
+                  "fpl-crossq-a1", "fpl-sac-a1", "bpg-utd8", "bpg-utd4-noise4", "bpg-utd4-floor", "bpg-floor",
+                  "bpg-utd4-offset")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
 # ours: no algorithm reached −3.75 within 30k steps here, and −6 still separates them.
 THRESHOLDS = {

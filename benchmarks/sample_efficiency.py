@@ -116,6 +116,10 @@ BPG_VARIANTS: dict[str, dict[str, Any]] = {
     "fpl-td3-quad": {"algo": "fpl-td3", "spec": "benchmarks/specs/pendulum_quadratic.fpl"},
     "bpg-utd4-quad": {"spec": "benchmarks/specs/pendulum_quadratic.fpl", "learning_starts": 200,
                       "updates_per_step": 4},
+    # Pendulum with torque lowered in priority, [actuation]_1: full torque keeps half its fulfillment
+    # (benchmarks/specs/pendulum_offset.fpl; benchmarks/pendulum_alignment.py measures why)
+    "bpg-utd4-offset": {"spec": "benchmarks/specs/pendulum_offset.fpl", "learning_starts": 200,
+                        "updates_per_step": 4},
     # Hopper: the shipped spec plus an emphasised `alive` objective (benchmarks/specs/hopper_alive.fpl says why)
     "fpl-crossq-alive": {"algo": "fpl-crossq", "spec": "benchmarks/specs/hopper_alive.fpl"},
     # Reacher: the shipped spec ranks a torque-heavy policy above SAC's (benchmarks/reacher_tradeoff.py); does the
