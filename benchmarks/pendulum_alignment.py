@@ -154,7 +154,10 @@ def main(argv=None) -> int:
     start = time.process_time()
     seeds = parse_seeds(args.run_seeds)
     specs = args.spec or [SPEC]
-    scorings = {spec_name(p): SpecFunctions(fplc.load(p), training=None) for p in specs}
+    # each spec is named by its file's stem in the results (the full paths are under "specs")
+    if len({p.stem for p in specs}) < len(specs):
+        parser.error("--spec: give specs with different file names")
+    scorings = {p.stem: SpecFunctions(fplc.load(p), training=None) for p in specs}
     first = next(iter(scorings))
     # a benchmark trial's run directory is named by its trial (Pendulum-v1__crossq__s14/sb3-crossq-...)
     names = {run: run.parent.name if "__" in run.parent.name else run.name for run in args.runs}
@@ -189,10 +192,14 @@ def main(argv=None) -> int:
                                 **{spec: {k: round(float(np.mean([e[spec][k] for e in rows])), 5)
                                           for k in ("utility", "discounted_utility")} for spec in scorings}}
     command = "benchmarks/pendulum_alignment.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    every = {f"{s}/{n}": rows for s, by in per_seed.items() for n, rows in by.items()}
-    args.out.write_text(json.dumps({"command": command, "env": ENV, "specs": list(scorings), "margin": args.margin,
-                                    "run_seeds": seeds, "cpu_s": round(time.process_time() - start, 1),
-                                    "summary": summary, "policies": policies, "episodes": every}, indent=1) + "\n")
+    head = json.dumps({"command": command, "env": ENV, "specs": {p.stem: spec_name(p) for p in specs},
+                       "margin": args.margin,
+                       "run_seeds": seeds, "cpu_s": round(time.process_time() - start, 1), "summary": summary,
+                       "policies": policies}, indent=1)
+    # the episodes, one line per (start set, policy): "<run seed>/<policy>": [its ten episodes]
+    episodes = ",\n".join(f"  {json.dumps(f'{s}/{n}')}: {json.dumps(rows, separators=(',', ':'))}"
+                           for s, by in per_seed.items() for n, rows in by.items())
+    args.out.write_text(head[:-2] + ',\n "episodes": {\n' + episodes + "\n }\n}\n")
     return 0
 
 
