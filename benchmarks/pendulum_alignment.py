@@ -11,15 +11,18 @@ explanations of BPG's slow Pendulum seeds predict different numbers here:
 
 Every policy given is run on each `--run-seeds` seed's ten evaluation starts (`fplc.runtime.train.eval_seeds`,
 the starts a benchmark trial of that seed is scored on) by the trainer's own evaluator on the spec's adapter env
-(`Trainer.evaluate_policy`): per episode its return and the spec's utility of the episode's mean fulfillment
-(the trainer's evaluation rule) and of its discounted fulfillment from the start, (1 − γ) Σ_t γ^t f_t (what BPG's
-critic estimates at the start state; over the episode's 200 steps). Then, over every pair of policies on the same
+(`Trainer.evaluate_policy`). Per episode: its return and, for every `--spec` (repeatable; all scored from the same
+steps' signals), the utility of the episode's mean fulfillment (the trainer's evaluation rule) and of its
+discounted one from the start, Σ_t γ^t f_t / Σ_t γ^t over the episode's 200 steps (FQ at the start state, what
+BPG's critic estimates, but over the episode only and normalised). Then, over every pair of policies on the same
 start whose returns differ by more than `--margin`, the share where the higher return has the higher utility.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/pendulum_alignment.py RUN_DIR ... [--run-seeds 0-14]
 
 RUN_DIR: an `fplc train` / benchmark-trial run directory of any fplc learner on Pendulum-v1 (its checkpoint.pt),
-or a benchmark SB3 baseline's run directory (checkpoint.json; its weights are read with torch.load(weights_only)).
+or a benchmark SB3 baseline's run directory (its model.zip's policy.pth or its last checkpoint, read with
+torch.load(weights_only=True)). The committed results score the runs recorded in benchmarks/results/cpu-epyc/ and
+benchmarks/results/runs/Pendulum-v1__crossq__s14.json (their folders, with the weights, are not committed).
 Writes benchmarks/results/pendulum_alignment.json (or `--out`) and prints a summary.
 """
 
