@@ -98,7 +98,8 @@ ABLATION_ORDER = ("bpg", "bpg-nofpl", "bpg-afv0", "bpg-afv075", "bpg-afv2", "bpg
                   "fpl-crossq-a1", "fpl-sac-a1", "bpg-utd8", "bpg-utd4-noise4", "bpg-utd4-floor", "bpg-floor",
                   "bpg-utd4-offset")
 # The issue's thresholds; the first of each env is the headline one (used by the violin plot). Reacher's −6 is
-# ours: within 30k steps only CrossQ reaches −3.75 here (3 of its 4 runs), and −6 still separates the others.
+# ours: within 30k steps few runs reach −3.75 here (CrossQ 3 of 4, DDPG with a 1k warm-up 1 of 1), and −6 still
+# separates the others.
 THRESHOLDS = {
     "Pendulum-v1": (-170.0, -200.0),
     "LunarLanderContinuous-v3": (200.0,),
