@@ -20,8 +20,8 @@ start whose returns differ by more than `--margin`, the share where the higher r
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/pendulum_alignment.py RUN_DIR ... [--run-seeds 0-14]
 
 RUN_DIR: an `fplc train` / benchmark-trial run directory of any fplc learner on Pendulum-v1 (its checkpoint.pt),
-or a benchmark SB3 baseline's run directory (its model.zip's policy.pth or its last checkpoint, read with
-torch.load(weights_only=True)). The committed results score the runs recorded in benchmarks/results/cpu-epyc/ and
+or a benchmark SB3 baseline's run directory (the model made from its trial's trial.json, as the sweep makes it,
+with the weights of its model.zip's policy.pth or of its last checkpoint, read with torch.load(weights_only=True)). The committed results score the runs recorded in benchmarks/results/cpu-epyc/ and
 benchmarks/results/runs/Pendulum-v1__crossq__s14.json (their folders, with the weights, are not committed).
 Writes benchmarks/results/pendulum_alignment.json (or `--out`) and prints a summary.
 """
@@ -71,18 +71,22 @@ def sb3_policy(run_dir: Path):
     import torch
 
     from fplc.sweep import sb3
+    from fplc.sweep.config import Trial
+    from fplc.sweep.trial import read_state
 
-    config = json.loads((run_dir / "config.json").read_text())
-    params = {k: v for k, v in config["config"].items() if k not in sb3.EXTRA_KEYS}
-    params.pop("learning_rate", None)  # a schedule does not matter for acting
-    model = sb3.algorithm_class(config["algo"])("MlpPolicy", gym.make(ENV), device="cpu", verbose=0, **params)
+    # the model as the trial made it: its trial.json (the folder above the run directory) and the sweep's make_model
+    recorded = read_state(run_dir.parent)
+    if recorded is None:
+        raise SystemExit(f"{run_dir}: no readable trial.json in {run_dir.parent}: give a benchmark trial's run "
+                         f"directory")
+    model = sb3.make_model(Trial.from_dict(recorded["trial"]), gym.make(ENV))
     if (run_dir / "model.zip").is_file():
         with zipfile.ZipFile(run_dir / "model.zip") as archive:
             weights = torch.load(io.BytesIO(archive.read("policy.pth")), weights_only=True)
         model.policy.load_state_dict(weights)
     else:
-        state = sb3.read_checkpoint(run_dir)
-        model.set_parameters(torch.load(run_dir / state["model"], weights_only=True)["parameters"],
+        checkpoint = sb3.read_checkpoint(run_dir)
+        model.set_parameters(torch.load(run_dir / checkpoint["model"], weights_only=True)["parameters"],
                              exact_match=True)
     return lambda obs: model.predict(obs, deterministic=True)[0]
 
@@ -148,12 +152,10 @@ def main(argv=None) -> int:
     import torch
 
     import fplc
+    from fplc.runtime.batched import parse_seeds
     from fplc.runtime.train import SpecFunctions
 
     torch.set_num_threads(1)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from sample_efficiency import parse_seeds
-
     start = time.process_time()
     seeds = parse_seeds(args.run_seeds)
     specs = args.spec or [SPEC]

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from fplc.runtime import adapters
+from fplc.runtime.batched import parse_seeds
 from fplc.runtime.train import SpecFunctions, action_map, eval_seeds, load_learner, load_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -138,8 +139,7 @@ def main() -> None:
         })
     starts = {}
     if args.starts_of:
-        lo, _, hi = args.run_seeds.partition("-")
-        run_seeds = range(int(lo), int(hi or lo) + 1)
+        run_seeds = parse_seeds(args.run_seeds)
         for run in args.starts_of:
             policy = load_learner(load_run(run), env)
             starts[run] = {}
